@@ -28,3 +28,5 @@ controller_node:
     hold_time_s: 0.5
     safe_flexion_rad: 0.0873          # 5 deg: near-extended, stable for standing
     safe_ramp_fraction: 0.25
+    recovery_steps: 5                 # good steps after a fault before commanding (50 ms)
+    latch_faults: false               # true on hardware: stay safe until ~/reset_faults

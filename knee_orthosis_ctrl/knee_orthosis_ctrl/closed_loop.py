@@ -177,7 +177,8 @@ class Controller:
             u_min_m=pb.u_min, u_max_m=pb.u_max, du_max_m_s=pb.du_max,
             safe_u_m=min(max(safe_u, pb.u_min), pb.u_max),
             ramp_rate_m_s=params.safe_ramp_fraction * pb.du_max,
-            hold_time_s=params.hold_time_s, stale_timeout_s=params.stale_timeout_s)
+            hold_time_s=params.hold_time_s, stale_timeout_s=params.stale_timeout_s,
+            recovery_steps=params.recovery_steps, latch_faults=params.latch_faults)
         self.events: list[SupervisorEvent] = []
         self.supervisor = Supervisor(self.limits, u0=u0, t0=t0, on_event=self.events.append)
         self.state = StateAssembler(params.mode)

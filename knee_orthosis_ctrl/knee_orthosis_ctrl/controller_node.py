@@ -40,6 +40,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
                                             initial_set_point, stamp_time_s)
@@ -57,6 +58,8 @@ REFERENCE_TOPIC = '/knee/reference'
 #: addition to the contract (docs/graph.md): one stamped status per controller step
 #: (diagnostic_msgs/DiagnosticArray, stamp = the step's time; keys in STATUS_KEYS).
 STATUS_TOPIC = '/knee/controller_status'
+#: service (std_srvs/Trigger) that clears a latched fault (``latch_faults: true``).
+RESET_SERVICE = '~/reset_faults'
 STATUS_KEYS = ('command_m', 'solve_time_ms', 'solver_ok', 'status', 'supervisor_state',
                'out_of_limits', 'binding')
 
@@ -64,7 +67,9 @@ STATUS_KEYS = ('command_m', 'solve_time_ms', 'solver_ok', 'status', 'supervisor_
 def _descriptor(name: str, value: Any) -> ParameterDescriptor:
     spec = PARAMETER_SPECS[name]
     desc = ParameterDescriptor(description=spec.description)
-    if isinstance(value, str):
+    if isinstance(value, bool):
+        desc.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(value, str):
         desc.type = ParameterType.PARAMETER_STRING
         if spec.choices:
             desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
@@ -147,6 +152,7 @@ class ControllerNode(Node):
         if self.mode == 'orthosis':
             self.create_subscription(JointState, ORTHOSIS_TOPIC, self.on_orthosis, state_qos)
         self.timer = None if self.lockstep else self.create_timer(p.dt_s, self.on_timer)
+        self.create_service(Trigger, RESET_SERVICE, self.on_reset_faults)
         model_file = self.get_parameter('model_params_file').value or None
         compile_c = bool(self.get_parameter('compile').value)
         ref_file = str(self.get_parameter('reference_file').value)
@@ -326,6 +332,22 @@ class ControllerNode(Node):
             level=DiagnosticStatus.OK if r.ok else DiagnosticStatus.WARN, name='controller_node',
             message=r.status, values=[KeyValue(key=k, value=v) for k, v in zip(STATUS_KEYS, values)])]
         self.status_pub.publish(diag)
+
+    def on_reset_faults(self, request: Trigger.Request,
+                        response: Trigger.Response) -> Trigger.Response:
+        """``~/reset_faults``: release a latched fault (``latch_faults``); the controller then
+        commands again after ``recovery_steps`` good steps."""
+        with self._lock:
+            sup = None if self.controller is None else self.controller.supervisor
+            cleared = sup is not None and sup.clear_latch(self._now())
+            if cleared and self.controller is not None:
+                self.controller.mpc.reset()
+        response.success = bool(cleared)
+        response.message = ('latched fault cleared; commanding again after '
+                            f'{self.params.recovery_steps} good steps' if cleared
+                            else 'no latched fault')
+        self.get_logger().info(f'{RESET_SERVICE}: {response.message}')
+        return response
 
     def on_timer(self) -> None:
         self._step(self._now())

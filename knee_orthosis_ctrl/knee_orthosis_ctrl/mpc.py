@@ -314,9 +314,20 @@ def _quiet_stdout() -> Iterator[None]:
 class Mpc:
     """Real-time-iteration MPC with a condensed QP (see the module docstring).
 
-    Per step: one call of the compiled linearisation (``F`` and its jacobians at the N nodes of
-    the shifted previous prediction), one call of the compiled condensing (states as affine
-    functions of the plan; QP matrices), one dense active-set QP (qpOASES), warm-started.
+    Per step: one call of the compiled *trajectory* function - the nonlinear rollout of the
+    prediction model from the measured state under the shifted previous plan, the outputs along
+    it, and the jacobians at every ``linearisation_stride``-th node - then one call of the
+    compiled condensing (the QP in the plan's deviation from that rollout), then one dense
+    active-set QP (qpOASES), warm-started.
+
+    Why the rollout (issue 12): linearising about the previous step's *linearised* prediction,
+    and condensing about mid-stroke, let the linearisation point drift from the physical
+    trajectory over a long walk; once it reached a stiff region of the linkage (deep
+    hyperextension) the RK4 prediction diverged, the condensed QP's offsets grew to 1e6 and its
+    Hessian's condition number to 1e17, qpOASES declared the QP infeasible, and its hot start
+    never recovered.  Here the linearisation point is always a trajectory of the nonlinear model
+    from the measured state (the QP at zero deviation *is* the model's prediction), so the QP data
+    stay of the size of the motion; and after a failed QP the solver is made afresh (cold start).
 
     ``enforce_timeout``: a solve slower than ``params.solve_timeout_s`` counts as failed (the node
     does this; the offline closed loop does not, so that it stays deterministic).
@@ -330,62 +341,85 @@ class Mpc:
         self.params = params
         self.enforce_timeout = enforce_timeout
         N, nx, nw, nc = pb.N, pb.nx, pb.nw, pb.nc
-        # --- linearisation of one step (casadi AD), mapped over the horizon --------------------
-        zin = ca.SX.sym('z', nx + 1 + nw)
-        x, u, w = zin[:nx], zin[nx], zin[nx + 1:]
-        Fx = pb.F(x, u, w)
-        lin_out = [Fx, ca.vec(ca.jacobian(Fx, x)), ca.jacobian(Fx, u)]
-        if nc:
-            y = pb.h(x, u, w)[[c.index for c in pb.constraints]]
-            lin_out += [y, ca.vec(ca.jacobian(y, x)), ca.jacobian(y, u)]
-        lin = ca.Function(f'knee_mpc_lin_{nx}x{nc}', [zin], [ca.densify(ca.vertcat(*lin_out))])
-        n_lin = lin.size1_out(0)
         ls = params.linearisation_stride
-        nL = -(-N // ls)                 # linearisation nodes k = 0, ls, 2 ls, ...
-        # --- condensing: states as affine functions of the plan v = [Us (N), slacks (ns)] ------
-        # x_k = a_k + M_k v;  a_0 = x0, M_0 = 0;
-        # x_{k+1} = Fb_k + A_k (x_k - Xbar_k) + B_k (u_mid + u_half Us_k - Ubar_k)
-        # written out explicitly (no AD through the recursion): a small straight-line function.
+        stride = params.output_constraint_stride
+        lin_nodes = list(range(0, N, ls))
+        out_nodes = list(range(0, N, stride))
+        nL, nY = len(lin_nodes), len(out_nodes)
+        # --- one step of the prediction model, with and without its jacobians --------------
+        xs, us, ws = ca.SX.sym('x', nx), ca.SX.sym('u'), ca.SX.sym('w', nw)
+        Fx = pb.F(xs, us, ws)
+        y = pb.h(xs, us, ws)[[c.index for c in pb.constraints]] if nc else ca.SX(0, 1)
+        jac = [ca.vec(ca.jacobian(Fx, xs)), ca.jacobian(Fx, us)]
+        if nc:
+            jac += [ca.vec(ca.jacobian(y, xs)), ca.jacobian(y, us)]
+        step_lin = ca.Function('step_lin', [xs, us, ws], [Fx, y, ca.densify(ca.vertcat(*jac))])
+        step_y = ca.Function('step_y', [xs, us, ws], [Fx, y])
+        n_jac = step_lin.size1_out(2)
+        # --- the model along the linearisation trajectory Xlin (nodes 0..N-1, Xlin_0 = x0):
+        # F_k = F(Xlin_k, Ubar_k), y at the output nodes, jacobians at the linearisation nodes
+        # (T = [vec F, vec Y, vec L]); no recursion, so every node is evaluated exactly
+        zin = ca.MX.sym('z', nx * N + N + nw * N)
+        Xlin_in = ca.reshape(zin[:nx * N], nx, N)
+        Ubar_in = zin[nx * N:nx * N + N]
+        W_in = ca.reshape(zin[nx * N + N:], nw, N)
+        F_list, Y_list, L_list = [], [], []
+        for k in range(N):
+            if k in lin_nodes:
+                xn, yk, jk = step_lin(Xlin_in[:, k], Ubar_in[k], W_in[:, k])
+                L_list.append(jk)
+            else:
+                xn, yk = step_y(Xlin_in[:, k], Ubar_in[k], W_in[:, k])
+            if nc and k in out_nodes:
+                Y_list.append(yk)
+            F_list.append(xn)
+        T_out = ca.vertcat(*F_list, *(Y_list or [ca.MX(0, 1)]), *L_list)
+        traj = ca.Function(f'knee_mpc_nodes_{nx}x{nc}x{N}s{stride}l{ls}', [zin], [T_out])
+        # --- condensing: x_k = a_k + M_k dv, dv = [dUs (N), slacks (ns)] -------------------
+        # a_0 = x0, a_{k+1} = F_k + A_j (a_k - Xlin_k)   (j: the node's linearisation)
+        # M_{k+1} = A_j M_k + B_j u_half e_k;  y_k = Ybar_k + C_j (x_k - Xlin_k) + D_j u_half dUs_k
         nv = N + pb.ns
-        L = ca.SX.sym('L', n_lin, nL)
-        n_p = nx + nx * nL + nL + 2 * (N + 1) + 1
-        P = ca.SX.sym('P', n_p)
-        x0 = P[:nx]
-        Xbar = ca.reshape(P[nx:nx + nx * nL], nx, nL)
-        o = nx + nx * nL
-        Ubar = P[o:o + nL]
-        o += nL
-        qref = P[o:o + N + 1]
-        qdref = P[o + N + 1:o + 2 * N + 2]
-        ups = P[o + 2 * N + 2]
+        T = ca.SX.sym('T', T_out.size1())
+        Fm = ca.reshape(T[:nx * N], nx, N)
+        o = nx * N
+        Ybar = ca.reshape(T[o:o + nc * nY], nc, nY) if nc else None
+        o += nc * nY
+        Lm = ca.reshape(T[o:o + n_jac * nL], n_jac, nL)
+        Pq = ca.SX.sym('P', nx + nx * N + 2 * (N + 1) + 1 + N)
+        x0 = Pq[:nx]
+        Xlin = ca.reshape(Pq[nx:nx + nx * N], nx, N)
+        o = nx + nx * N
+        qref = Pq[o:o + N + 1]
+        qdref = Pq[o + N + 1:o + 2 * N + 2]
+        ups = Pq[o + 2 * N + 2]
+        Usbar = Pq[o + 2 * N + 3:]
         a_k = x0
         M_k = ca.SX(nx, nv)
         a_list, M_list, y_rows, y_off = [a_k], [M_k], [], []
-        stride = params.output_constraint_stride
-        r = 2 * nx + nx * nx
         for k in range(N):
-            j = k // ls                   # the linearisation this node uses
-            col = L[:, j]
-            Ak = ca.reshape(col[nx:nx + nx * nx], nx, nx)
-            Bk = col[nx + nx * nx:r]
-            du0 = pb.u_mid - Ubar[j]
+            col = Lm[:, k // ls]
+            Ak = ca.reshape(col[:nx * nx], nx, nx)
+            Bk = col[nx * nx:nx * nx + nx]
             e_k = ca.SX(1, nv)
             e_k[0, k] = pb.u_half
             if nc and k % stride == 0:
-                Ck = ca.reshape(col[r + nc:r + nc + nc * nx], nc, nx)
-                Dk = col[r + nc + nc * nx:]
-                y_off.append(col[r:r + nc] + ca.mtimes(Ck, a_k - Xbar[:, j]) + Dk * du0)
+                r = nx * nx + nx
+                Ck = ca.reshape(col[r:r + nc * nx], nc, nx)
+                Dk = col[r + nc * nx:r + nc * nx + nc]
+                y_off.append(Ybar[:, k // stride] + ca.mtimes(Ck, a_k - Xlin[:, k]))
                 y_rows.append(ca.mtimes(Ck, M_k) + ca.mtimes(Dk, e_k))
-            a_k = col[:nx] + ca.mtimes(Ak, a_k - Xbar[:, j]) + Bk * du0
+            a_k = Fm[:, k] + ca.mtimes(Ak, a_k - Xlin[:, k])
             M_k = ca.mtimes(Ak, M_k) + ca.mtimes(Bk, e_k)
             a_list.append(a_k)
             M_list.append(M_k)
-        aq = ca.vertcat(*[a_list[k][pb.iq] for k in range(1, N + 1)])
+        Xbar = ca.horzcat(*a_list)
+        aq = Xbar[pb.iq, 1:].T
+        av = Xbar[pb.iqd, 1:].T
         Mq = ca.vertcat(*[M_list[k][pb.iq, :] for k in range(1, N + 1)])
-        av = ca.vertcat(*[a_list[k][pb.iqd] for k in range(1, N + 1)])
         Mv = ca.vertcat(*[M_list[k][pb.iqd, :] for k in range(1, N + 1)])
         Dt = ca.horzcat(ca.DM(np.eye(N) - np.eye(N, k=-1)), ca.DM(N, pb.ns))
-        d0 = ca.vertcat(ups, ca.DM(N - 1, 1))
+        # input moves at zero deviation: the shifted plan's own moves (first one from ups)
+        du_bar = Usbar - ca.vertcat(ups, Usbar[:-1])
         wq = np.full(N, params.tracking_weight_per_rad2)
         wq[-1] += params.terminal_weight_per_rad2
         Wq = ca.DM(np.diag(wq))
@@ -395,48 +429,51 @@ class Mpc:
         H = 2 * cs * (ca.mtimes([Mq.T, Wq, Mq]) + wv * ca.mtimes(Mv.T, Mv)
                       + wdu * ca.mtimes(Dt.T, Dt) + ws * ca.diag(sel_s))
         g = (2 * cs * (ca.mtimes([Mq.T, Wq, aq - qref[1:]]) + wv * ca.mtimes(Mv.T, av - qdref[1:])
-                       - wdu * ca.mtimes(Dt.T, d0)) + cs * ws * sel_s)
+                       + wdu * ca.mtimes(Dt.T, du_bar)) + cs * ws * sel_s)
         e_rom = ca.DM(1, nv)
         e_rom[0, N] = 1.0
         rows = [Dt, Mq + ca.repmat(e_rom, N, 1), Mq - ca.repmat(e_rom, N, 1)]
-        offs = [-d0, aq, aq]
+        offs = [du_bar, aq, aq]
         if nc:
             Yrows = ca.vertcat(*y_rows)      # node-major: (node, constraint)
-            Yoff = ca.vertcat(*y_off)
-            n_nodes = len(y_rows)
             for i, c in enumerate(pb.constraints):
-                idx = [j * nc + i for j in range(n_nodes)]
+                idx = [j * nc + i for j in range(nY)]
                 e_s = ca.DM(1, nv)
                 e_s[0, N + 1 + i] = 1.0
-                rows += [Yrows[idx, :] / c.scale + ca.repmat(e_s, n_nodes, 1),
-                         Yrows[idx, :] / c.scale - ca.repmat(e_s, n_nodes, 1)]
-                offs += [Yoff[idx] / c.scale, Yoff[idx] / c.scale]
-        cond = ca.Function(f'knee_mpc_condense_{nx}x{nc}x{N}s{stride}l{ls}', [P, L],
+                yoff = ca.vertcat(*y_off)[idx] / c.scale
+                rows += [Yrows[idx, :] / c.scale + ca.repmat(e_s, nY, 1),
+                         Yrows[idx, :] / c.scale - ca.repmat(e_s, nY, 1)]
+                offs += [yoff, yoff]
+        cond = ca.Function(f'knee_mpc_condense_{nx}x{nc}x{N}s{stride}l{ls}', [Pq, T],
                            [ca.densify(H), ca.densify(g), ca.densify(ca.vertcat(*rows)),
                             ca.densify(ca.vertcat(*offs)), ca.densify(ca.vertcat(*a_list)),
                             ca.densify(ca.vertcat(*M_list))])
         # the row bounds, in the order of _Problem.inequality_rows (shared with IpoptMpc)
         Xs = ca.SX.sym('X', nx, N + 1)
         _, lo, hi = pb.inequality_rows(Xs, ca.SX.sym('Us', N), ca.SX.sym('S', pb.ns),
-                                       ca.SX.sym('Y', nc, len(range(0, N, stride))) if nc
-                                       else None, ca.SX.sym('ups'))
+                                       ca.SX.sym('Y', nc, nY) if nc else None,
+                                       ca.SX.sym('ups'))
         if compile:
-            lin, cond = compiled(lin), compiled(cond)
-        self._lin = lin.map(nL)
-        self._lin_nodes = np.arange(0, N, ls)
+            traj, cond = compiled(traj), compiled(cond)
+        self._traj = traj
         self._cond = cond
+        self._rollout = compiled(pb.F.mapaccum(N)) if compile else pb.F.mapaccum(N)
         self._bind_buffers()
         self._lo, self._hi = lo, hi
         self._nv = nv
-        self._rollout = pb.F.mapaccum(N)
         self._lbv = np.concatenate([-np.ones(N), np.zeros(pb.ns)])
         self._ubv = np.concatenate([np.ones(N), np.full(pb.ns, np.inf)])
-        with _quiet_stdout():        # qpOASES prints its licence banner when it is loaded
-            self._solver = ca.conic('rti_qp', params.qp_solver,
-                                    {'h': ca.Sparsity.dense(nv, nv),
-                                     'a': ca.Sparsity.dense(len(lo), nv)},
-                                    self._solver_options(params))
+        self._solver = self._new_solver(len(lo))
+        self.solver_restarts = 0
         self.reset()
+
+    def _new_solver(self, n_rows: int) -> ca.Function:
+        """A fresh QP solver instance (no hot-start memory)."""
+        with _quiet_stdout():        # qpOASES prints its licence banner when it is loaded
+            return ca.conic('rti_qp', self.params.qp_solver,
+                            {'h': ca.Sparsity.dense(self._nv, self._nv),
+                             'a': ca.Sparsity.dense(n_rows, self._nv)},
+                            self._solver_options(self.params))
 
     @staticmethod
     def _solver_options(params: ControllerParams) -> dict[str, Any]:
@@ -451,12 +488,13 @@ class Mpc:
 
     # -- warm start ----------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the warm start (the next step rolls the model out from the measured state)."""
+        """Forget the warm start: the next step rolls the model out from the measured state with
+        the last command held, and solves its QP cold (a fresh solver, no hot-start memory)."""
         self._v: NDArray[np.float64] | None = None
-        self._X: NDArray[np.float64] | None = None
         self._lam_x: Any = None
         self._lam_a: Any = None
         self._u_last: float | None = None
+        self._cold = True
 
     def solve(self, x: ArrayLike, reference_window: ReferenceWindow, w: ArrayLike | None = None,
               u_prev: float | None = None) -> MpcResult:
@@ -479,56 +517,62 @@ class Mpc:
                 and np.all(np.isfinite(qdref))):
             self.reset()
             return self._fail('non-finite state, reference or w', t_start, u_prev)
-        # linearisation point: the shifted previous prediction, starting at the measurement
+        # the trajectory to linearise about: the model rolled out from the measured state under
+        # the shifted previous plan (cold: the last command held).  Always a trajectory of the
+        # model from where the knee is, so the QP's data stay of the size of the motion (a
+        # linearisation about the previous *linearised* prediction drifts: issue 12, and tracks
+        # no better on the bundled walk, docs/controller.md)
         if self._v is None:
-            Ubar = np.full(N, u_prev)
-            traj = np.asarray(self._rollout(x0, Ubar.reshape(1, -1), W))
-            Xbar = np.column_stack([x0, traj[:, :N - 1]])
-            if not np.all(np.isfinite(Xbar)):
-                Xbar = np.tile(x0.reshape(-1, 1), (1, N))
-            v0 = np.concatenate([np.full(N, ups), np.zeros(pb.ns)])
-            lam = {}
+            Usbar = np.full(N, ups)
+            S0 = np.zeros(pb.ns)
+            lam: dict[str, Any] = {}
         else:
-            Xbar = np.column_stack([x0, self._X[:, 2:N + 1]])
             Us = self._v[:N]
-            v0 = np.concatenate([Us[1:], Us[-1:], self._v[N:]])
-            Ubar = pb.unscale_u(v0[:N])
+            Usbar = np.concatenate([Us[1:], Us[-1:]])
+            S0 = self._v[N:]
             lam = {'lam_x0': self._lam_x, 'lam_a0': self._lam_a}
         try:
-            H, g, A, b, a, M = self._qp_data(x0, Xbar, Ubar, W, qref, qdref, ups)
-            if not self._finite(b, g):
-                # the shifted prediction left the model's domain (e.g. a linkage that does not
-                # assemble there): linearise at the measured state and the last command instead
-                Xbar = np.tile(x0.reshape(-1, 1), (1, N))
-                Ubar = np.full(N, u_prev)
-                H, g, A, b, a, M = self._qp_data(x0, Xbar, Ubar, W, qref, qdref, ups)
+            data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
+            if data is None and self._v is not None:
+                # the shifted plan drives the model out of its domain: hold the last command
+                Usbar = np.full(N, ups)
+                lam = {}
+                data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
         except RuntimeError as exc:
             self.reset()
             return self._fail(f'linearisation failed: {str(exc).splitlines()[0]}', t_start,
                               u_prev)
-        # (a non-finite H or A shows up as a non-finite solution or product below)
-        lba, uba = self._lo - b, self._hi - b
-        if not self._finite(b, g):
+        if data is None:
             self.reset()
-            return self._fail('non-finite linearisation', t_start, u_prev)
+            return self._fail('the prediction model leaves its domain (non-finite rollout or '
+                              'linearisation)', t_start, u_prev)
+        H, g, A, b, a, M = data
+        vbar = np.concatenate([Usbar, np.zeros(pb.ns)])
+        # bounds of the deviation dv = v - vbar; the slacks are not shifted (vbar = 0 there)
+        lbx, ubx = self._lbv - vbar, self._ubv - vbar
+        lba, uba = self._lo - b, self._hi - b
+        if self._cold:
+            self._solver = self._new_solver(len(self._lo))
+            self.solver_restarts += 1
+            self._cold = False
+        dv0 = np.clip(np.concatenate([np.zeros(N), S0]), lbx, ubx)
         try:
-            sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=self._lbv, ubx=self._ubv,
-                               x0=np.clip(v0, self._lbv, self._ubv), **lam)
+            sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=dv0, **lam)
         except RuntimeError as exc:
             self.reset()
             return self._fail(f'QP solver error: {str(exc).splitlines()[0]}', t_start, u_prev)
         stats = self._solver.stats()
         status = str(stats.get('return_status', 'unknown'))
-        v_dm = sol['x']
-        v = np.asarray(v_dm).reshape(-1)
+        dv = np.asarray(sol['x']).reshape(-1)
+        v = vbar + dv
         problem = None
         if not stats.get('success', False):
             problem = 'QP solver reported failure'
-        elif not np.all(np.isfinite(v)):
+        elif not np.all(np.isfinite(dv)):
             problem = 'non-finite QP solution'
         else:
-            X = (a + M @ v).reshape(N + 1, pb.nx).T
-            Av = A @ v
+            X = (a + M @ dv).reshape(N + 1, pb.nx).T
+            Av = A @ dv
             problem = self._check(v, Av, lba, uba, X, x0, ups)
         elapsed = time.perf_counter() - t_start
         if problem is None and self.enforce_timeout and elapsed > self.params.solve_timeout_s:
@@ -538,7 +582,6 @@ class Mpc:
             self.reset()
             return self._fail(f'{problem} [{status}]', t_start, u_prev)
         self._v = v
-        self._X = X
         self._lam_x = sol['lam_x']
         self._lam_a = sol['lam_a']
         u_plan = np.clip(pb.unscale_u(v[:N]), pb.u_min, pb.u_max)
@@ -549,52 +592,57 @@ class Mpc:
                          max_slack=float(np.max(v[N:])), binding=pb.binding(v[:N], v[N:], ups))
 
     def _bind_buffers(self) -> None:
-        """Evaluate the linearisation and the condensing through casadi's buffer interface:
+        """Evaluate the trajectory and the condensing through casadi's buffer interface:
         inputs and outputs live in numpy arrays (column-major views), no DM conversions."""
-        lin, cond = self._lin, self._cond
-
-        def vec(n: int) -> NDArray[np.float64]:
-            return np.zeros(n)
-        self._zin = vec(lin.nnz_in(0))
-        self._L = vec(lin.nnz_out(0))
-        self._P = vec(cond.nnz_in(0))
-        self._cond_out = [vec(cond.nnz_out(i)) for i in range(cond.n_out())]
-        self._lin_buf, self._lin_run = lin.buffer()
-        self._lin_buf.set_arg(0, memoryview(self._zin))
-        self._lin_buf.set_res(0, memoryview(self._L))
+        traj, cond = self._traj, self._cond
+        self._zin = np.zeros(traj.nnz_in(0))
+        self._T = np.zeros(traj.nnz_out(0))
+        self._P = np.zeros(cond.nnz_in(0))
+        self._cond_out = [np.zeros(cond.nnz_out(i)) for i in range(cond.n_out())]
+        self._traj_buf, self._traj_run = traj.buffer()
+        self._traj_buf.set_arg(0, memoryview(self._zin))
+        self._traj_buf.set_res(0, memoryview(self._T))
         self._cond_buf, self._cond_run = cond.buffer()
         self._cond_buf.set_arg(0, memoryview(self._P))
-        self._cond_buf.set_arg(1, memoryview(self._L))
+        self._cond_buf.set_arg(1, memoryview(self._T))
         for i, arr in enumerate(self._cond_out):
             self._cond_buf.set_res(i, memoryview(arr))
-        self._Z = self._zin.reshape(lin.size1_in(0), lin.size2_in(0), order='F')
         shapes = [cond.size_out(i) for i in range(cond.n_out())]
         self._cond_views = [a.reshape(sh, order='F') for a, sh in zip(self._cond_out, shapes)]
 
-    def _qp_data(self, x0: NDArray, Xbar: NDArray, Ubar: NDArray, W: NDArray, qref: NDArray,
-                 qdref: NDArray, ups: float) -> tuple:
-        """Linearise at the nodes and condense: the QP data (numpy views, valid until the next
-        call): H, g, A, b, a (prediction at plan 0), M (prediction per plan variable)."""
-        nodes = self._lin_nodes
-        nx = self.problem.nx
-        Z = self._Z
-        Z[:nx] = Xbar[:, nodes]
-        Z[nx] = Ubar[nodes]
-        Z[nx + 1:] = W[:, nodes]
-        self._lin_run()
-        nL = len(nodes)
+    def _qp_data(self, x0: NDArray, Usbar: NDArray, W: NDArray, qref: NDArray, qdref: NDArray,
+                 ups: float) -> tuple | None:
+        """Roll the model out from ``x0`` under the plan ``Usbar`` (scaled), evaluate it and its
+        jacobians along that trajectory and condense: the QP data in the deviation from the
+        plan (numpy views, valid until the next call): H, g, A, b (row offsets), a (prediction
+        at zero deviation, stacked), M (prediction per deviation).  None if the trajectory or its
+        linearisation is not finite (outside the model's domain)."""
+        pb = self.problem
+        N, nx = pb.N, pb.nx
+        Ubar = pb.unscale_u(Usbar)
+        traj = np.asarray(self._rollout(x0, Ubar.reshape(1, -1), W))
+        Xlin = np.column_stack([x0, traj[:, :N - 1]])
+        if not np.all(np.isfinite(Xlin)):
+            return None
+        z = self._zin
+        z[:nx * N] = Xlin.reshape(-1, order='F')
+        z[nx * N:nx * N + N] = Ubar
+        z[nx * N + N:] = W.reshape(-1, order='F')
+        self._traj_run()
+        if not np.all(np.isfinite(self._T)):
+            return None
         P = self._P
         P[:nx] = x0
-        P[nx:nx + nx * nL] = Xbar[:, nodes].reshape(-1, order='F')
-        o = nx + nx * nL
-        P[o:o + nL] = Ubar[nodes]
-        o += nL
-        n_ref = len(qref)
-        P[o:o + n_ref] = qref
-        P[o + n_ref:o + 2 * n_ref] = qdref
-        P[o + 2 * n_ref] = ups
+        P[nx:nx + nx * N] = z[:nx * N]
+        o = nx + nx * N
+        P[o:o + N + 1] = qref
+        P[o + N + 1:o + 2 * N + 2] = qdref
+        P[o + 2 * N + 2] = ups
+        P[o + 2 * N + 3:] = Usbar
         self._cond_run()
         H, g, A, b, a, M = self._cond_views
+        if not self._finite(H, g, A, b, a):
+            return None
         return H, g.reshape(-1), A, b.reshape(-1), a.reshape(-1), M
 
     @staticmethod

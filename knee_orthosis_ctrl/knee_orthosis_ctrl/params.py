@@ -77,6 +77,8 @@ class ControllerParams:
     hold_time_s: float
     safe_flexion_rad: float
     safe_ramp_fraction: float
+    recovery_steps: int
+    latch_faults: bool
 
     @property
     def dt_s(self) -> float:
@@ -150,10 +152,16 @@ PARAMETER_SPECS: dict[str, ParamSpec] = {
                                   '(rad)', -0.2, 1.6),
     'safe_ramp_fraction': ParamSpec('speed of the ramp to safe as a fraction of the actuator '
                                     'speed limit', 0.001, 1.0),
+    'recovery_steps': ParamSpec('after a fault clears, consecutive good steps (valid inputs, '
+                                'successful solve) before the MPC commands again', 1, 1000),
+    'latch_faults': ParamSpec('true (hardware): a fault that reached the ramp to safe keeps the '
+                              'safe command until a reset (~/reset_faults service); false: '
+                              'recover by itself (simulation)'),
 }
 
 _INT_FIELDS = {f.name for f in dataclasses.fields(ControllerParams) if f.type in ('int', int)}
 _STR_FIELDS = {f.name for f in dataclasses.fields(ControllerParams) if f.type in ('str', str)}
+_BOOL_FIELDS = {f.name for f in dataclasses.fields(ControllerParams) if f.type in ('bool', bool)}
 
 
 def default_params_path() -> Path:
@@ -198,6 +206,10 @@ def _coerce(name: str, value: Any, source: str) -> Any:
             raise ValueError(f'{source}: {name}: expected a string, got {value!r}')
         if spec.choices is not None and value not in spec.choices:
             raise ValueError(f'{source}: {name}: {value!r} is not one of {", ".join(spec.choices)}')
+        return value
+    if name in _BOOL_FIELDS:
+        if not isinstance(value, bool):
+            raise ValueError(f'{source}: {name}: expected true or false, got {value!r}')
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f'{source}: {name}: expected a number, got {value!r}')

@@ -13,7 +13,11 @@ last command for ``hold_time_s`` and then **ramp** to the safe command ``safe_u_
 ``ramp_rate_m_s`` (<= the speed limit).  Every change of state is recorded in
 :attr:`Supervisor.events` with the time and the reason, and passed to an optional callback, so the
 node can log it and the offline run can write it out ("and says so").  When the faults clear the
-supervisor returns to normal operation; the rate limit makes the hand-back bumpless.
+supervisor returns to normal operation after ``recovery_steps`` consecutive good steps (valid
+inputs and a successful solve; until then it keeps holding or ramping); the rate limit makes the
+hand-back bumpless.  With ``latch_faults`` (for hardware) a fault that reached the ramp to safe
+is latched: the supervisor stays in ``LATCHED`` (the safe command) until :meth:`Supervisor.
+clear_latch` is called (the controller node's ``~/reset_faults`` service).
 
 Pure Python, no rclpy: the same class serves the node and the offline closed loop.
 """
@@ -25,12 +29,17 @@ from dataclasses import dataclass
 from typing import Callable
 
 
+#: reason prefix while faults have cleared but ``recovery_steps`` good steps are still missing.
+RECOVERING = 'recovering'
+
+
 class SupervisorState(enum.Enum):
     """Operating state of the supervisor."""
 
     NORMAL = 'normal'
     HOLD = 'hold'
     RAMP_TO_SAFE = 'ramp_to_safe'
+    LATCHED = 'latched'
 
 
 @dataclass(frozen=True)
@@ -44,6 +53,8 @@ class SupervisorLimits:
     ramp_rate_m_s: float
     hold_time_s: float
     stale_timeout_s: float
+    recovery_steps: int
+    latch_faults: bool
 
     def __post_init__(self) -> None:
         for name in ('u_min_m', 'u_max_m', 'du_max_m_s', 'safe_u_m', 'ramp_rate_m_s',
@@ -65,6 +76,13 @@ class SupervisorLimits:
                              f'(0, du_max_m_s = {self.du_max_m_s}]')
         if self.hold_time_s < 0.0 or self.stale_timeout_s <= 0.0:
             raise ValueError('supervisor limits: hold_time_s must be >= 0 and stale_timeout_s > 0')
+        if isinstance(self.recovery_steps, bool) or not isinstance(self.recovery_steps, int) \
+                or self.recovery_steps < 1:
+            raise ValueError(f'supervisor limits: recovery_steps must be an integer >= 1, got '
+                             f'{self.recovery_steps!r}')
+        if not isinstance(self.latch_faults, bool):
+            raise ValueError(f'supervisor limits: latch_faults must be true or false, got '
+                             f'{self.latch_faults!r}')
 
     def clamp(self, u: float) -> float:
         """``u`` limited to the stroke."""
@@ -92,6 +110,7 @@ class Supervisor:
         self.state = SupervisorState.NORMAL
         self.reason = ''
         self._fault_since: float | None = None
+        self._good_steps = 0
         self._last_input_t: float | None = None
         start = limits.safe_u_m if u0 is None or not math.isfinite(u0) else u0
         self._u = limits.clamp(float(start))
@@ -111,6 +130,21 @@ class Supervisor:
             self._u = self.limits.clamp(float(u))
         if math.isfinite(t):
             self._t = float(t)
+
+    @property
+    def latched(self) -> bool:
+        """True while a latched fault holds the safe command (``latch_faults``)."""
+        return self.state is SupervisorState.LATCHED
+
+    def clear_latch(self, t: float) -> bool:
+        """Release a latched fault (the operator's reset).  The supervisor then needs
+        ``recovery_steps`` good steps, as after any fault, before it passes commands again.
+        Returns False if nothing was latched."""
+        if not self.latched:
+            return False
+        self._set_state(t, SupervisorState.RAMP_TO_SAFE, 'latch cleared by reset')
+        self._good_steps = 0
+        return True
 
     def note_input(self, t: float) -> None:
         """A valid reference/measurement arrived at controller time ``t``."""
@@ -173,6 +207,16 @@ class Supervisor:
             return self._u
         fault = self._fault_reason(u_candidate, t, ok, reason)
         if fault:
+            self._good_steps = 0
+        elif self._fault_since is not None or self.state is not SupervisorState.NORMAL:
+            self._good_steps += 1
+            if self.latched or self._good_steps < lim.recovery_steps:
+                fault = (self.reason if self.latched else
+                         f'{RECOVERING}: {lim.recovery_steps} consecutive good steps needed')
+        if self.latched:
+            target = lim.safe_u_m
+            step = lim.ramp_rate_m_s * dt
+        elif fault:
             if self._fault_since is None:
                 self._fault_since = t
             if t - self._fault_since < lim.hold_time_s:
@@ -180,7 +224,9 @@ class Supervisor:
                 target = self._u
                 step = 0.0
             else:
-                self._set_state(t, SupervisorState.RAMP_TO_SAFE, fault)
+                latch = lim.latch_faults and not fault.startswith(RECOVERING)
+                self._set_state(t, SupervisorState.LATCHED if latch
+                                else SupervisorState.RAMP_TO_SAFE, fault)
                 target = lim.safe_u_m
                 step = lim.ramp_rate_m_s * dt
         else:

@@ -102,8 +102,11 @@ def test_packaged_yaml_holds_every_parameter_with_its_spec() -> None:
         spec = PARAMETER_SPECS[name]
         if spec.choices:
             assert value in spec.choices
+        elif isinstance(value, bool):
+            assert spec.min_value is None and spec.max_value is None, name
         else:
             assert spec.min_value <= value <= spec.max_value, name
+    assert params.latch_faults is False                    # off in simulation (issue 12)
     assert default_params_path().name == 'controller.yaml'
 
 
@@ -118,7 +121,8 @@ def test_partial_override_file_and_errors_name_the_field(tmp_path: Path) -> None
     assert load_controller_params(only_model) == load_controller_params()
     for body, field in [('horizon_steps: 0', 'horizon_steps'), ('rate_hz: .nan', 'rate_hz'),
                         ('mode: flying', 'mode'), ('no_such: 1', 'no_such'),
-                        ('horizon_steps: 2.5', 'horizon_steps')]:
+                        ('horizon_steps: 2.5', 'horizon_steps'),
+                        ('latch_faults: 1', 'latch_faults'), ('recovery_steps: 0', 'recovery_steps')]:
         bad = tmp_path / f'{field}.yaml'
         bad.write_text(f'controller_node:\n  ros__parameters:\n    {body}\n')
         with pytest.raises(ValueError, match=field) as info:

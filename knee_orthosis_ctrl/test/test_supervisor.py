@@ -11,7 +11,8 @@ from knee_orthosis_ctrl.supervisor import Supervisor, SupervisorLimits, Supervis
 
 # a ball-screw-like actuator: 40 mm stroke, 50 mm/s
 LIMITS = SupervisorLimits(u_min_m=0.10, u_max_m=0.14, du_max_m_s=0.05, safe_u_m=0.13,
-                          ramp_rate_m_s=0.0125, hold_time_s=0.5, stale_timeout_s=0.1)
+                          ramp_rate_m_s=0.0125, hold_time_s=0.5, stale_timeout_s=0.1,
+                          recovery_steps=5, latch_faults=False)
 #: relative slack for float rounding in the rate check (the limit itself is exact arithmetic).
 EPS = 1e-12
 
@@ -109,20 +110,33 @@ def test_stale_input_holds_then_ramps_to_safe_and_says_so() -> None:
     states = [e.state for e in messages]
     assert states == [SupervisorState.HOLD, SupervisorState.RAMP_TO_SAFE]
     assert 'stale' in messages[0].reason
-    # input returns: back to normal, bumpless (rate-limited)
+    # input returns: back to normal after recovery_steps good steps, bumpless (rate-limited)
+    t_back = t
     t, out = run_until(sup, t + 0.2, 0.10, t)
     assert messages[-1].state is SupervisorState.NORMAL and messages[-1].reason == 'recovered'
-    assert abs(out[0] - LIMITS.safe_u_m) <= LIMITS.du_max_m_s * 0.01 + EPS
+    assert messages[-1].t == pytest.approx(t_back + 0.01 * LIMITS.recovery_steps)
+    assert out[:LIMITS.recovery_steps - 1] == [LIMITS.safe_u_m] * (LIMITS.recovery_steps - 1)
+    assert abs(out[LIMITS.recovery_steps - 1] - LIMITS.safe_u_m) <= LIMITS.du_max_m_s * 0.01 + EPS
 
 
 def test_solver_failure_and_nan_hold_then_ramp() -> None:
     sup = Supervisor(LIMITS, u0=0.105, t0=0.0)
-    for k in range(1, 200):
+    for k in range(1, 400):
         t = k * 0.01
         sup.note_input(t)
         u = sup.filter(math.nan if k % 2 else 0.12, t, ok=k % 2 == 0, reason='qp failed')
-    # every success ends the fault, so alternating failures never reach the ramp to safe
-    assert SupervisorState.RAMP_TO_SAFE not in [e.state for e in sup.events]
+    # a solver failing every other step never gives recovery_steps good steps in a row: the
+    # fault never clears, so the supervisor ramps to safe
+    assert SupervisorState.NORMAL not in [e.state for e in sup.events]
+    assert sup.state is SupervisorState.RAMP_TO_SAFE and u == pytest.approx(LIMITS.safe_u_m)
+    # with recovery_steps = 1 every success ends the fault: no ramp to safe
+    one = Supervisor(SupervisorLimits(**{**LIMITS.__dict__, 'recovery_steps': 1}), u0=0.105,
+                     t0=0.0)
+    for k in range(1, 200):
+        t = k * 0.01
+        one.note_input(t)
+        u = one.filter(math.nan if k % 2 else 0.12, t, ok=k % 2 == 0, reason='qp failed')
+    assert SupervisorState.RAMP_TO_SAFE not in [e.state for e in one.events]
     assert u == pytest.approx(0.12)
     sup2 = Supervisor(LIMITS, u0=0.105, t0=0.0)
     out = []
@@ -142,9 +156,54 @@ def test_no_input_at_start_holds_then_goes_safe() -> None:
     assert out[-1] == pytest.approx(LIMITS.safe_u_m)
 
 
+def test_recovers_within_half_a_second_after_any_fault_clears() -> None:
+    """A short fault (one failed solve) and a long one (0.8 s): normal again recovery_steps
+    good steps after the last fault, well within 0.5 s, every time."""
+    for fault_steps in (1, 80):
+        sup = Supervisor(LIMITS, u0=0.12, t0=0.0)
+        t = 0.0
+        for k in range(1, 400):
+            t = round(k * 0.01, 10)
+            sup.note_input(t)
+            failed = 100 <= k < 100 + fault_steps
+            sup.filter(0.12, t, ok=not failed, reason='qp failed')
+        cleared = round((100 + fault_steps - 1) * 0.01, 10)
+        back = [e for e in sup.events if e.state is SupervisorState.NORMAL]
+        assert len(back) == 1
+        assert back[0].t - cleared == pytest.approx(0.01 * LIMITS.recovery_steps)
+        assert back[0].t - cleared <= 0.5
+
+
+def test_latched_fault_stays_safe_until_reset() -> None:
+    latching = SupervisorLimits(**{**LIMITS.__dict__, 'latch_faults': True})
+    sup = Supervisor(latching, u0=0.105, t0=0.0)
+    out = []
+    for k in range(1, 300):
+        t = round(k * 0.01, 10)
+        sup.note_input(t)
+        out.append(sup.filter(0.11, t, ok=not 10 <= k < 70, reason='qp failed'))
+    # the fault reached the ramp (after the 0.5 s hold) and latched: safe, although the solver
+    # has been fine for 2.3 s
+    assert sup.latched and out[-1] == pytest.approx(latching.safe_u_m)
+    assert [e.state for e in sup.events] == [SupervisorState.HOLD, SupervisorState.LATCHED]
+    assert sup.clear_latch(3.0)
+    outs = [sup.filter(0.11, round(3.0 + 0.01 * i, 10)) for i in range(1, 100)
+            if sup.note_input(round(3.0 + 0.01 * i, 10)) is None]
+    assert sup.state is SupervisorState.NORMAL and outs[-1] == pytest.approx(0.11)
+    assert not sup.clear_latch(4.0)            # nothing latched: a reset does nothing
+    # a short fault (held, never ramped) does not latch
+    sup2 = Supervisor(latching, u0=0.11, t0=0.0)
+    for k in range(1, 100):
+        t = round(k * 0.01, 10)
+        sup2.note_input(t)
+        sup2.filter(0.11, t, ok=not 10 <= k < 20, reason='qp failed')
+    assert sup2.state is SupervisorState.NORMAL
+
+
 @pytest.mark.parametrize('field,value', [('u_min_m', 0.2), ('du_max_m_s', 0.0),
                                          ('safe_u_m', 0.5), ('ramp_rate_m_s', 1.0),
-                                         ('hold_time_s', math.nan)])
+                                         ('hold_time_s', math.nan), ('recovery_steps', 0),
+                                         ('latch_faults', 1)])
 def test_bad_limits_are_rejected_naming_the_field(field: str, value: float) -> None:
     values = dict(LIMITS.__dict__)
     values[field] = value
