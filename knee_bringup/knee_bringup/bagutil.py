@@ -361,11 +361,6 @@ def _number(text: str | None) -> float:
         return math.nan
 
 
-def _peak(values: np.ndarray) -> float | None:
-    finite = values[np.isfinite(values)]
-    return float(np.max(np.abs(finite))) if finite.size else None
-
-
 def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path: str | Path,
                      side: str = 'left') -> dict[str, object]:
     """Write ``timeseries.csv``, ``events.csv`` and ``summary.json`` of a launch run from its bag.
@@ -384,7 +379,8 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     graph did not publish (an older bag without the status topic, a joint missing from a message)
     are written as NaN / ``null``, never made up.  Returns the summary.
     """
-    from knee_bringup.graph import COMMAND_TOPIC, STATUS_TOPIC
+    from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
+    from knee_orthosis_ctrl.run_summary import summarise
     from knee_mocap.events import GaitEvent, full_cycles
     from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS
     from knee_bringup.runfiles import (
@@ -442,11 +438,22 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
         cols['solver_ok'] = held_status('solver_ok')
         idx = np.searchsorted(st_ns, t_ns, side='right') - 1
         supervisor = [status[i][1].get('supervisor_state', '') if i >= 0 else '' for i in idx]
+        reasons = [status[i][1].get('supervisor_reason', '') if i >= 0 else '' for i in idx]
     else:
         cols['command_m'] = held(command_topic, lambda m: m.data)
         cols['solve_time_ms'] = np.full(t.shape, math.nan)
         cols['solver_ok'] = np.full(t.shape, math.nan)
         supervisor = [''] * t.size
+        reasons = [''] * t.size
+    # a row is invalid where the model's violation count rose at its stamp (/knee/model_status
+    # is published at every change)
+    cols['model_valid'] = np.ones(t.shape)
+    count = 0.0
+    for ts, msg in sorted(series.get(MODEL_STATUS_TOPIC, []), key=lambda r: r[0]):
+        now = _number(_status_values(msg).get('model_validity_violations'))
+        if math.isfinite(now) and now > count:
+            cols['model_valid'][t_ns == ts] = 0.0
+            count = now
     names = list(TIMESERIES_COLUMNS)
     if mode == 'orthosis':
         for col in TIMESERIES_ORTHOSIS_COLUMNS:
@@ -461,13 +468,13 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     if ok.sum() >= 2:
         inside = (t >= mt[ok][0]) & (t <= mt[ok][-1])
         cols['recorded_knee_flexion_deg'][inside] = np.interp(t[inside], mt[ok], mq[ok])
-    names += ['recorded_knee_flexion_deg']
+    names += ['recorded_knee_flexion_deg', 'model_valid']
     run_dir.mkdir(parents=True, exist_ok=True)
     with (run_dir / TIMESERIES_FILE).open('w', newline='', encoding='utf-8') as fh:
         writer = csv.writer(fh)
-        writer.writerow(names + ['supervisor_state'])
+        writer.writerow(names + ['supervisor_state', 'supervisor_reason'])
         for i in range(t.size):
-            writer.writerow([f'{cols[n][i]:.9g}' for n in names] + [supervisor[i]])
+            writer.writerow([f'{cols[n][i]:.9g}' for n in names] + [supervisor[i], reasons[i]])
 
     events = []
     for te, msg in series.get('/mocap/events', []):
@@ -484,53 +491,34 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
 
     cycles = [c for c in full_cycles([GaitEvent(*e) for e in events], side)
               if c[0] >= t[0] and c[1] <= t[-1]]
-    # as knee simulate: the simulated knee against the reference the controller tracked, over
-    # the full gait cycles (the whole run when there is none); beside it the same against the
-    # unclipped recording
-    in_cycles = np.zeros(t.shape, bool)
-    for c0, c1 in cycles:
-        in_cycles |= (t >= c0) & (t <= c1)
-    span = in_cycles if cycles else np.ones(t.shape, bool)
-
-    def rms_peak(err: np.ndarray) -> tuple[float | None, float | None]:
-        err = err[np.isfinite(err)]
-        if not err.size:
-            return None, None
-        return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))
-    rmse, peak = rms_peak(cols['knee_error_deg'][span])
-    rec_err = cols['knee_flexion_deg'] - cols['recorded_knee_flexion_deg']
-    rmse_rec, _ = rms_peak(rec_err[span])
-    per_cycle = [rms_peak(cols['knee_error_deg'][(t >= c0) & (t <= c1)])[0] for c0, c1 in cycles]
-    summary: dict[str, object] = {
-        'mode': mode, 'input': str(input_path), 'side': side,
-        'duration_s': float(t[-1] - t[0]),
-        'cycles': len(cycles),
-        'knee_rmse_deg': rmse, 'knee_max_abs_error_deg': peak,
-        'knee_rmse_per_cycle_deg': per_cycle, 'knee_rmse_vs_recording_deg': rmse_rec,
+    validity = None
+    model_status = [(ts, _status_values(msg)) for ts, msg in series.get(MODEL_STATUS_TOPIC, [])]
+    if model_status:
+        model_status.sort(key=lambda r: r[0])
+        last = model_status[-1][1]
+        first_s = _number(last.get('model_validity_first_s'))
+        validity = {'model_validity_violations': int(_number(
+                        last.get('model_validity_violations'))),
+                    'model_validity_first_s': first_s if math.isfinite(first_s) else None,
+                    'model_validity_first_reason': last.get('model_validity_first_reason') or None}
+    summary: dict[str, object] = {'mode': mode, 'input': str(input_path), 'side': side}
+    summary.update(summarise(cols, mode, cycles, supervisor_state=supervisor, reasons=reasons,
+                             validity=validity))
+    summary.update({
         'commands_total': len(series.get(command_topic, [])),
-        'commands_out_of_limits': None, 'solver_failures': None,
-        'solve_time_ms_p50': None, 'solve_time_ms_p99': None,
+        'commands_out_of_limits': (int(sum(_number(r[1].get('out_of_limits')) == 1
+                                           for r in status)) if status else None),
         'controller_steps': len(status),
         'bag': str(Path(bag)),
-    }
+    })
     if status:
+        # per controller step (the status messages), not per plant row
         solve = np.array([_number(r[1].get('solve_time_ms')) for r in status])
         solve = solve[np.isfinite(solve)]
-        summary['commands_out_of_limits'] = int(sum(_number(r[1].get('out_of_limits')) == 1
-                                                    for r in status))
         summary['solver_failures'] = int(sum(_number(r[1].get('solver_ok')) != 1 for r in status))
         if solve.size:
-            summary['solve_time_ms_p50'] = float(np.percentile(solve, 50))
-            summary['solve_time_ms_p99'] = float(np.percentile(solve, 99))
-    if mode == 'orthosis':
-        summary.update({
-            'strap_force_peak_n': _peak(np.concatenate([cols['thigh_strap_force_n'],
-                                                        cols['shank_strap_force_n']])),
-            'screw_force_peak_n': _peak(cols['screw_force_n']),
-            'motor_torque_peak_nm': _peak(cols['motor_torque_nm']),
-            'acl_tension_peak_n': _peak(cols['acl_tension_n']),
-        })
-    else:
-        summary['acl_tension_peak_n'] = _peak(cols['acl_tension_n'])
+            summary.update({'solve_time_ms_p50': float(np.percentile(solve, 50)),
+                            'solve_time_ms_p99': float(np.percentile(solve, 99)),
+                            'solve_time_ms_max': float(np.max(solve))})
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
     return summary

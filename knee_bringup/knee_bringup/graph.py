@@ -49,14 +49,18 @@ CONTRACT_TOPICS: dict[str, str] = {
     '/knee/quadriceps_length_cmd': 'std_msgs/msg/Float64',
     '/orthosis/screw_length_cmd': 'std_msgs/msg/Float64',
     '/clock': 'rosgraph_msgs/msg/Clock',
-    # addition to the contract (docs/graph.md): the controller's per-step diagnostics
+    # additions to the contract (docs/graph.md): the controller's per-step diagnostics, the
+    # plant's validity (knee_model.validity)
     '/knee/controller_status': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/knee/model_status': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 #: the mocap node's lock-step timeout in a launched run, s (the launcher waits that long for a
 #: stalled chain before it calls the run over)
 LOCKSTEP_TIMEOUT_S = 5.0
 #: the controller's status topic (one stamped message per controller step).
 STATUS_TOPIC = '/knee/controller_status'
+#: the model node's validity status (on change, and once per second of plant time).
+MODEL_STATUS_TOPIC = '/knee/model_status'
 #: the command topic of each mode (controller -> model).
 COMMAND_TOPIC: dict[str, str] = {
     'healthy': '/knee/quadriceps_length_cmd',
@@ -157,7 +161,8 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
                         'initial_flexion_min_rad': float(ctrl.rom_min_rad),
                         'initial_flexion_max_rad': float(ctrl.rom_max_rad)},
             # the femur moves with the measured thigh (<side>_thigh_inclination)
-            publishes=state_topics, subscribes=(command, MEASUREMENT_TOPIC['vicon'])),
+            publishes=state_topics + (MODEL_STATUS_TOPIC,),
+            subscribes=(command, MEASUREMENT_TOPIC['vicon'])),
         NodeSpec(
             key='controller', package='knee_orthosis_ctrl', executable='controller_node',
             name='controller_node',

@@ -266,6 +266,16 @@ class RunAnalysis:
         return float(np.max(np.abs(err[np.isfinite(err)])))
 
 
+def valid_loads(run: RunData, column: str) -> np.ndarray:
+    """A load column with the samples the plant reported invalid (``model_valid`` 0,
+    :mod:`knee_model.validity`) set to NaN: those are counted in the run's
+    ``model_validity_violations``, never shown as loads."""
+    values = np.array(run.column(column), dtype=float)
+    if run.has('model_valid') and run.column('model_valid').dtype.kind == 'f':
+        values[run.column('model_valid') == 0] = np.nan
+    return values
+
+
 def analyse_run(run: RunData, points: int = NORMALISED_POINTS) -> RunAnalysis:
     """Cycles from the run's heel strikes (its ``side``), knee errors per cycle, curves, peaks."""
     t = run.time_s
@@ -277,16 +287,17 @@ def analyse_run(run: RunData, points: int = NORMALISED_POINTS) -> RunAnalysis:
     simulated = run.column(SIMULATED_KNEE.column)
     errors = cycle_errors(t, measured, simulated, cycles)
     windows = [(a, min(b, float(t[-1]))) for a, b in cycles]
+    loads = {q.column: valid_loads(run, q.column) for q in LOADS
+             if run.has(q.column) and run.column(q.column).dtype.kind == 'f'}
     normalised = {}
     for q in (RECORDED_KNEE, REFERENCE_KNEE, SIMULATED_KNEE, *LOADS):
         if (run.has(q.column) and run.column(q.column).dtype.kind == 'f'
                 and np.isfinite(run.column(q.column)).any()):
             try:
-                normalised[q.column] = normalise_cycles(t, run.column(q.column), windows, points,
-                                                        skip_non_finite=True)
+                normalised[q.column] = normalise_cycles(t, loads.get(q.column, run.column(
+                    q.column)), windows, points, skip_non_finite=True)
             except ValueError:  # NaN in every cycle: no curve, the peaks table still says so
                 pass
-    peaks = {q.column: cycle_peaks(t, run.column(q.column), cycles)
-             for q in LOADS if run.has(q.column) and np.isfinite(run.column(q.column)).any()}
+    peaks = {col: cycle_peaks(t, v, cycles) for col, v in loads.items() if np.isfinite(v).any()}
     return RunAnalysis(run=run, cycles=cycles, cycles_from_events=from_events, errors=errors,
                        normalised=normalised, load_peaks=peaks)

@@ -8,6 +8,8 @@
 * :func:`plot_loads` -- orthosis and knee loads over the gait cycle (strap forces, screw force,
   motor torque, ACL/PCL and quadriceps tension), mean ± SD, healthy against orthosis run when both
   are given.
+* :func:`plot_drift` -- a long session over time: per-cycle knee error and load peaks against the
+  cycle's start, the controller's fault episodes shaded.
 
 Pure module (no rclpy).
 """
@@ -164,4 +166,50 @@ def plot_loads(analyses: Sequence[RunAnalysis], path: Path) -> Path:
         ax.xaxis.set_tick_params(labelbottom=True)
     side = analyses[0].run.side
     fig.suptitle(f'loads over the gait cycle, {side} knee (mean ± SD over cycles)', fontsize=10)
+    return _save(fig, path)
+
+
+def _shade_faults(ax: Axes, faults: Sequence[dict], t_end: float) -> None:
+    for i, f in enumerate(faults):
+        end = f.get('end_s')
+        ax.axvspan(float(f['start_s']), float(end if end is not None else t_end),
+                   color='tab:orange', alpha=0.3, linewidth=0,
+                   label='controller not in normal operation' if i == 0 else None)
+
+
+def plot_drift(analysis: RunAnalysis, path: Path) -> Path:
+    """A long session over time: per-cycle knee RMSE and peak |error| (top) and each load's
+    per-cycle peak (below), against the cycle's start; the supervisor's fault episodes
+    (summary.json ``faults``) shaded.  Flat lines: no drift."""
+    run = analysis.run
+    t0 = np.array([e.t0_s for e in analysis.errors])
+    faults = list(run.summary.get('faults') or [])
+    t_end = float(run.time_s[-1])
+    forces = [q for q in LOADS if q.column in analysis.load_peaks and q.unit == 'N']
+    others = [q for q in LOADS if q.column in analysis.load_peaks and q.unit != 'N']
+    nrows = 1 + bool(forces) + bool(others)
+    fig = Figure(figsize=(9, 2.4 * nrows + 0.6), layout='constrained')
+    axes = np.atleast_1d(fig.subplots(nrows, 1, sharex=True))
+    ax = axes[0]
+    ax.plot(t0, [e.rmse for e in analysis.errors], '.-', color='tab:red', label='RMSE')
+    ax.plot(t0, [e.peak_abs_error for e in analysis.errors], '.-', color='tab:gray',
+            label='peak |error|')
+    _shade_faults(ax, faults, t_end)
+    ax.set_ylabel('knee error (deg)')
+    ax.set_title('knee tracking per gait cycle (simulated − measured)', fontsize=9)
+    panels = [(forces, 'peak per cycle (N)'), (others, 'peak per cycle')]
+    for ax, (qs, label) in zip(axes[1:], [p for p in panels if p[0]]):
+        for q in qs:
+            ax.plot(t0, analysis.load_peaks[q.column], '.-', linewidth=1.0,
+                    label=f'{q.label} ({q.unit})')
+        _shade_faults(ax, faults, t_end)
+        ax.set_ylabel(label)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc='upper right')
+    axes[-1].set_xlabel('cycle start (s)')
+    n_bad = run.summary.get('model_validity_violations') or 0
+    fig.suptitle(f'{run.mode} run over the session: {len(analysis.errors)} cycles, '
+                 f'{len(faults)} fault episode(s), {n_bad} invalid plant sample(s) left out',
+                 fontsize=10)
     return _save(fig, path)

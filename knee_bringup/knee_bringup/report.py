@@ -8,7 +8,8 @@ writes into a new directory (default ``RUN_DIR/report``; an existing non-empty o
 * ``cycles.csv`` -- one row per gait cycle: knee RMSE, peak error, bias, load peaks;
 * ``normalised.csv`` -- the time-normalised mean and SD curves (0..100 % of the cycle);
 * ``knee_angles_simulated.mot`` / ``knee_angles_measured.mot`` -- OpenSim motions of the knee;
-* ``report_knee_time.png``, ``report_knee_cycle.png``, ``report_loads.png`` -- figures;
+* ``report_knee_time.png``, ``report_knee_cycle.png``, ``report_loads.png``,
+  ``report_drift.png`` (per-cycle error and load peaks over the session) -- figures;
 * ``animation.gif`` -- the linkage and orthosis over one gait cycle (``--frames``,
   ``--no-animation``).
 
@@ -28,7 +29,7 @@ from tqdm import tqdm
 
 from knee_bringup.export import (write_cycle_table, write_knee_mot, write_normalised_table)
 from knee_bringup.metrics import NORMALISED_POINTS, RunAnalysis, analyse_run
-from knee_bringup.plots import plot_knee_cycle, plot_knee_time, plot_loads
+from knee_bringup.plots import plot_drift, plot_knee_cycle, plot_knee_time, plot_loads
 from knee_bringup.runfiles import LOADS, SIMULATED_KNEE, RunData, load_run
 
 HELP = ('plots, tables and exports from a run directory: per-cycle knee RMSE and peak error, '
@@ -37,6 +38,8 @@ HELP = ('plots, tables and exports from a run directory: per-cycle knee RMSE and
         'and an animation of the linkage and orthosis')
 
 DEFAULT_FRAMES = 60
+#: per-cycle RMSEs printed by the command (the first and last half of them when there are more).
+PRINTED_CYCLES = 10
 REPORT_DIRNAME = 'report'
 
 FILES = {
@@ -49,6 +52,7 @@ FILES = {
     'knee_time_png': 'report_knee_time.png',
     'knee_cycle_png': 'report_knee_cycle.png',
     'loads_png': 'report_loads.png',
+    'drift_png': 'report_drift.png',
     'animation_gif': 'animation.gif',
 }
 
@@ -152,6 +156,46 @@ def _mean_sd(values: np.ndarray) -> str:
     return f'{_sig(float(v.mean()))} ± {_sig(float(v.std(ddof=1)))}'
 
 
+def session_section(analysis: RunAnalysis, files: dict[str, str]) -> list[str]:
+    """report.md's "Over the session": drift, every fault episode with its times, the plant's
+    validity (summary.json ``drift``, ``faults``, ``model_validity_*``)."""
+    s = analysis.run.summary
+    lines = ['## Over the session', '']
+    drift = s.get('drift')
+    if drift:
+        lines.append(f"Knee RMSE of the first {drift['first_cycles']} cycles "
+                     f"{_fmt(_num(drift['knee_rmse_first_cycles_deg']))}°, of the last "
+                     f"{drift['last_cycles']} {_fmt(_num(drift['knee_rmse_last_cycles_deg']))}° "
+                     f"(change {_num(drift['change_deg']):+.3f}°).")
+        lines.append('')
+    faults = s.get('faults')
+    if faults is None:
+        lines.append('The run does not list the controller\'s fault episodes.')
+    elif not faults:
+        lines.append('The controller was in normal operation throughout (no hold, no ramp to '
+                     'safe).')
+    else:
+        lines += [f"The controller left normal operation {len(faults)} time(s), "
+                  f"{_fmt(_num(s.get('time_in_fault_s', math.nan)))} s in all:", '',
+                  '| start (s) | back to normal (s) | duration (s) | deepest state | reason |',
+                  '|---|---|---|---|---|']
+        for f in faults:
+            end = 'not before the end' if f['end_s'] is None else f"{f['end_s']:.3f}"
+            lines.append(f"| {f['start_s']:.3f} | {end} | {f['duration_s']:.3f} | "
+                         f"{f['state']} | {f['reason'] or '—'} |")
+    bad = s.get('model_validity_violations')
+    lines.append('')
+    if bad:
+        lines.append(f"{bad} plant sample(s) outside the model's validity (first at "
+                     f"{_fmt(_num(s.get('model_validity_first_s')), 3)} s: "
+                     f"{s.get('model_validity_first_reason')}); they are left out of the loads "
+                     'and peaks above.')
+    elif bad == 0:
+        lines.append("Every plant sample was inside the model's validity bounds.")
+    lines += ['', f"![the session over time]({files['drift_png']})", '']
+    return lines
+
+
 def render_markdown(analysis: RunAnalysis, files: dict[str, str],
                     compare: RunAnalysis | None = None) -> str:
     """report.md: the headline numbers, per-cycle table, loads and links to the figures."""
@@ -232,6 +276,7 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
         f"![loads over the gait cycle]({files['loads_png']})",
         '',
     ]
+    lines += session_section(analysis, files)
     if compare is not None:
         lines += [
             '## Compared run',
@@ -295,6 +340,7 @@ def _write_files(analysis: RunAnalysis, comp: RunAnalysis | None, out: Path,
     plot_knee_time(analysis, out / files['knee_time_png'], others)
     plot_knee_cycle(analysis, out / files['knee_cycle_png'], others)
     plot_loads(sorted([analysis, *others], key=lambda a: a.run.mode), out / files['loads_png'])
+    plot_drift(analysis, out / files['drift_png'])
     bar.update()
     write_cycle_table(out / files['cycles_csv'], analysis.errors,
                       {f'{col}_peak': peaks for col, peaks in analysis.load_peaks.items()})
@@ -328,10 +374,14 @@ def run(args: argparse.Namespace) -> int:
     summary = write_report(run_data, out, compare, frames=args.frames, cycle=args.cycle,
                            animation=not args.no_animation, points=args.points,
                            params_file=args.params)
+    per_cycle = [_fmt(_num(r)) for r in summary['cycle_knee_rmse_deg']]
+    if len(per_cycle) > PRINTED_CYCLES:         # a long session: the ends, the rest in report.md
+        half = PRINTED_CYCLES // 2
+        per_cycle = per_cycle[:half] + ['...'] + per_cycle[-half:]
     print(f"knee report: {run_data.mode} run, {run_data.side} knee, "
           f"{summary['report_cycle_count']} cycles, knee RMSE over the cycles "
           f"{_fmt(_num(summary['report_knee_rmse_deg']))} deg (per cycle "
-          + ', '.join(_fmt(_num(r)) for r in summary['cycle_knee_rmse_deg'])
+          + ', '.join(per_cycle)
           + f"), peak |error| {_fmt(_num(summary['report_knee_max_abs_error_deg']))} deg")
     print(f'knee report: wrote {out}/report.md')
     return 0

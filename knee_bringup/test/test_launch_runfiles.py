@@ -100,8 +100,8 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
         rows = list(csv.DictReader(fh))
     expected_cols = list(TIMESERIES_COLUMNS) + (
         list(TIMESERIES_ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
-    expected_cols += ['recorded_knee_flexion_deg']
-    assert list(rows[0]) == expected_cols + ['supervisor_state']
+    expected_cols += ['recorded_knee_flexion_deg', 'model_valid']
+    assert list(rows[0]) == expected_cols + ['supervisor_state', 'supervisor_reason']
     assert len(rows) == N
     col = {k: np.array([float(r[k]) for r in rows]) for k in expected_cols}
     t = 1.0 + np.arange(N) / RATE
@@ -127,6 +127,10 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
         assert col['solve_time_ms'] == pytest.approx(1.0 + 0.01 * np.arange(N))
         assert col['solver_ok'][5] == 0.0 and np.sum(col['solver_ok'] == 1.0) == N - 1
         assert rows[5]['supervisor_state'] == 'hold' and rows[6]['supervisor_state'] == 'normal'
+        # one fault episode: the hold at the failed step, normal at the next
+        assert summary['faults'] == [{'start_s': pytest.approx(t[5]), 'end_s': pytest.approx(t[6]),
+                                      'duration_s': pytest.approx(t[6] - t[5]), 'state': 'hold',
+                                      'reason': ''}]
         assert summary['solver_failures'] == 1 and summary['commands_out_of_limits'] == 2
         assert summary['solve_time_ms_p50'] == pytest.approx(np.percentile(1.0 + 0.01 * np.arange(N), 50))
         assert summary['controller_steps'] == N
@@ -138,6 +142,9 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     assert summary['knee_rmse_deg'] == pytest.approx(math.degrees(OFFSET_RAD), abs=1e-9)
     assert summary['knee_max_abs_error_deg'] == pytest.approx(math.degrees(OFFSET_RAD), abs=1e-9)
     assert summary['commands_total'] == N
+    # no /knee/model_status in this bag: every row counts as valid, nothing is made up
+    assert col['model_valid'] == pytest.approx(1.0)
+    assert summary['model_validity_violations'] == 0
     assert json.loads((tmp_path / 'summary.json').read_text()) == summary
     with (tmp_path / 'events.csv').open(newline='') as fh:
         events = list(csv.DictReader(fh))
@@ -147,11 +154,17 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
         assert col['hinge_angle_deg'] == pytest.approx(q_deg, abs=1e-6)
         assert col['thigh_strap_displacement_mm'] == pytest.approx(3.0)
         assert col['motor_speed_rad_s'] == pytest.approx(50.0)
-        assert summary['screw_force_peak_n'] == pytest.approx(300.0 + N - 1)
-        assert summary['strap_force_peak_n'] == pytest.approx(150.0 + 0.5 * (N - 1))
+        # peaks over the full gait cycles only (1.2 .. 2.9 s), never the whole run
+        i = np.arange(N)
+        t_wire = np.round(t * 1e9) * 1e-9           # the stamps' times, as the summary sees them
+        in_cycles = (t_wire >= 1.2) & (t_wire <= 2.9)
+        assert summary['peaks_over'].startswith('full gait cycles')
+        assert summary['screw_force_peak_n'] == pytest.approx(np.max(300.0 + i[in_cycles]))
+        assert summary['screw_force_peak_n'] < 300.0 + N - 1       # the run's last rows: out
+        assert summary['strap_force_peak_n'] == pytest.approx(np.max(150.0 + 0.5 * i[in_cycles]))
         assert summary['motor_torque_peak_nm'] == pytest.approx(0.2)
         acl = 50.0 + 100 * np.sin(t)
-        assert summary['acl_tension_peak_n'] == pytest.approx(np.max(np.abs(acl)))
+        assert summary['acl_tension_peak_n'] == pytest.approx(np.max(np.abs(acl[in_cycles])))
 
 
 def test_bag_without_states_is_a_clear_error(tmp_path: Path) -> None:

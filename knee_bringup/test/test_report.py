@@ -64,7 +64,7 @@ def _csv(path: Path) -> list[dict[str, str]]:
 def _timeseries(run_dir: Path) -> dict[str, np.ndarray]:
     rows = _csv(run_dir / 'timeseries.csv')
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]
-            if k not in ('supervisor_state', 'binding')}  # the controller's text columns
+            if k not in ('supervisor_state', 'binding', 'supervisor_reason')}  # text columns
 
 
 def _right_cycles(run_dir: Path, t: np.ndarray) -> list[tuple[float, float]]:
@@ -124,11 +124,12 @@ def test_cycle_table_matches_an_independent_recomputation(runs, report: Path) ->
                                                                       abs=1e-3)
         assert float(row['screw_force_n_peak']) == pytest.approx(
             np.abs(ts['screw_force_n'][sel]).max(), rel=1e-4, abs=1e-3)
-    # a per-cycle peak can never exceed the producer's whole-run peak
+    # the run's peaks are taken over its full gait cycles: the largest per-cycle peak is the
+    # run's peak (to the table's 4 decimals)
     summary = json.loads((runs['orthosis'] / 'summary.json').read_text())
     for col, key in (('screw_force_n_peak', 'screw_force_peak_n'),
                      ('acl_tension_n_peak', 'acl_tension_peak_n')):
-        assert max(float(r[col]) for r in rows) <= summary[key] + 1e-6
+        assert max(float(r[col]) for r in rows) == pytest.approx(summary[key], abs=1e-4)
 
 
 def test_normalised_measured_curve_is_normal_walking(report: Path) -> None:

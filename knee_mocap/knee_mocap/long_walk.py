@@ -27,6 +27,11 @@ import numpy as np
 
 from knee_mocap.errors import RecordingError
 
+#: the long-session walks of the tests and the soak benchmark (issue 12): 167 copies of the
+#: bundled walk's first left cycle (1.08 s) = 18,036 frames, 3 min at 100 Hz, 165 full cycles
+#: found by the reader; and the stress walk, the bundled walk tiled 62 times (3 min, 61 jumps).
+LONG_WALK_CYCLES = 167
+STRESS_WALK_COPIES = 62
 #: POINT sub-groups whose labels are model outputs (not positions): repeated, never shifted.
 _OUTPUT_GROUPS = ('ANGLES', 'FORCES', 'MOMENTS', 'POWERS', 'SCALARS', 'REACTIONS')
 #: C3D frame numbers are 16-bit words in the header.

@@ -35,6 +35,14 @@ ORTHOSIS_TOPIC = '/orthosis/joint_states'
 VICON_TOPIC = '/mocap/vicon/joint_states'
 QUAD_CMD_TOPIC = '/knee/quadriceps_length_cmd'
 SCREW_CMD_TOPIC = '/orthosis/screw_length_cmd'
+#: addition to the contract (docs/graph.md): the plant's validity (knee_model.validity), a
+#: diagnostic_msgs/DiagnosticArray stamped with plant time, published when the count of invalid
+#: samples changes and at least once per second of plant time; keys in MODEL_STATUS_KEYS.
+MODEL_STATUS_TOPIC = '/knee/model_status'
+MODEL_STATUS_KEYS = ('model_validity_violations', 'model_validity_first_s',
+                     'model_validity_first_reason', 'sample_valid', 'commands_rejected')
+#: the longest plant time between two model status messages (ns).
+MODEL_STATUS_PERIOD_NS = 1_000_000_000
 
 #: node parameters: name -> (default, description, (min, max) or choices)
 NODE_PARAMETERS: dict[str, tuple[Any, str, Any]] = {
@@ -78,6 +86,7 @@ def make_node_class() -> type:
     from rclpy.time import Time
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     class ModelNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
@@ -102,6 +111,8 @@ def make_node_class() -> type:
             self._thigh_name = f'{side}_thigh_inclination'
             self.pub_knee = self.create_publisher(JointState, KNEE_TOPIC, 10)
             self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if mode == 'orthosis' else None
+            self.pub_status = self.create_publisher(DiagnosticArray, MODEL_STATUS_TOPIC, 10)
+            self._status_sent: tuple[int, int] | None = None     # (violations, stamp ns)
             cmd_topic = QUAD_CMD_TOPIC if mode == 'healthy' else SCREW_CMD_TOPIC
             self.create_subscription(Float64, cmd_topic, self._on_command, 10)
             # lock-step: a lost frame would stall the chain (the mocap publisher is RELIABLE)
@@ -199,17 +210,43 @@ def make_node_class() -> type:
             pub.publish(msg)
 
         def _publish_state(self, out: dict[str, float]) -> None:
-            stamp = Time(nanoseconds=self._plant_stamp_ns()).to_msg()
+            stamp_ns = self._plant_stamp_ns()
+            stamp = Time(nanoseconds=stamp_ns).to_msg()
             self._publish(self.pub_knee, KNEE_JOINTS, out, stamp)
             if self.pub_orth is not None:
                 self._publish(self.pub_orth, ORTHOSIS_JOINTS, out, stamp)
+            self._publish_model_status(stamp_ns, stamp)
+
+        def _publish_model_status(self, stamp_ns: int, stamp: Any) -> None:
+            """``/knee/model_status`` when the violation count changed, or a second after the
+            last one (plant time)."""
+            v = self.plant.validity
+            sent = self._status_sent
+            if sent is not None and sent[0] == v.violations and \
+                    stamp_ns - sent[1] < MODEL_STATUS_PERIOD_NS:
+                return
+            if sent is None or sent[0] != v.violations:
+                if v.violations and (sent is None or sent[0] == 0):
+                    self.get_logger().warn(f'model validity: {v.first_reason} at plant time '
+                                           f'{v.first_time_s:.3f} s (counted, not reported as a load)')
+            self._status_sent = (v.violations, stamp_ns)
+            first = '' if v.first_time_s is None else f'{v.first_time_s:.9g}'
+            values = (str(v.violations), first, v.first_reason, str(int(self.plant.valid)),
+                      str(self.commands_rejected))
+            diag = DiagnosticArray()
+            diag.header.stamp = stamp
+            diag.status = [DiagnosticStatus(
+                level=DiagnosticStatus.OK if self.plant.valid else DiagnosticStatus.WARN,
+                name='model_node', message=v.first_reason or 'valid',
+                values=[KeyValue(key=k, value=val) for k, val in zip(MODEL_STATUS_KEYS, values)])]
+            self.pub_status.publish(diag)
 
         def _step_and_publish(self, periods: int) -> None:
             out = None
             for _ in range(periods):
                 try:
                     out = self.plant.advance()
-                except (FloatingPointError, ValueError, RuntimeError) as exc:
+                except (ValueError, RuntimeError) as exc:
                     self.get_logger().error(f'plant step failed ({exc}); holding the state',
                                             throttle_duration_sec=1.0)
                     break

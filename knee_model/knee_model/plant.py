@@ -5,6 +5,11 @@ valid command kept), the femur motion input from the thigh inclination stream (r
 message or differentiated, acceleration differentiated and low-passed with a scipy.signal
 Butterworth filter run sample by sample), integration with :class:`knee_model.compiled.PlantStepper`
 and the mapping of outputs to the JointState rows of ../shared/design/CONTRACT.md.
+
+Every tick's sample is checked against the model's validity bounds (:mod:`knee_model.validity`):
+:attr:`Plant.validity` counts the invalid ones, and :attr:`Plant.valid` says whether the last is.
+A tick whose state is not finite is rejected: the plant keeps its last valid state (it never
+reports a non-finite one), counts a violation and :attr:`Plant.nonfinite_ticks`.
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ from scipy import signal
 from knee_model.compiled import PlantStepper
 from knee_model.dynamics import KneeDynamics
 from knee_model.params import KneeParams
+from knee_model.validity import ValidityLimits, ValidityMonitor
 
 MODES = ('healthy', 'orthosis')
 SIDES = ('left', 'right')
@@ -134,6 +140,9 @@ class Plant:
         self.stepper = PlantStepper(model, self.substeps, compile_c=False)
         self.compile_note = 'casadi virtual machine'
         self._outputs: dict[str, float] = {}
+        self.validity = ValidityMonitor(ValidityLimits.of_model(model))
+        self.valid = True
+        self.nonfinite_ticks = 0
         if compile_c:
             threading.Thread(target=self._compile, daemon=True, name='plant-compile').start()
 
@@ -181,16 +190,22 @@ class Plant:
         return CommandCheck(True)
 
     def advance(self) -> dict[str, float]:
-        """Integrate one publish period; returns the outputs at the new state."""
+        """Integrate one publish period; returns the outputs at the new state (checked against
+        the validity bounds: :attr:`valid`, :attr:`validity`).  A non-finite new state is
+        rejected: the last valid state and its outputs are kept."""
         x, y = self.stepper.tick(self.x, self.u, self.w, self.dt_s)
-        if not np.all(np.isfinite(x)):
-            raise FloatingPointError('plant state is not finite')
-        self.x = x
         self.time_s += self.substeps * self.dt_s
+        if not np.all(np.isfinite(x)):
+            self.nonfinite_ticks += 1
+            self.valid = self.validity.note(self.time_s, 'plant state not finite (tick rejected, '
+                                            'last valid state kept)')
+            return self._outputs
+        self.x = x
         if self.mode == 'healthy':
             self._outputs = dict(zip(self.stepper.output_names, (float(v) for v in y)))
         else:
             self._outputs = self.model.outputs(self.x, self.u, self.w)
+        self.valid = self.validity.check(self.time_s, self._outputs)
         return self._outputs
 
     @property

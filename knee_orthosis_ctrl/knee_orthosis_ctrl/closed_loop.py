@@ -35,7 +35,9 @@ import yaml
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
 from knee_orthosis_ctrl.reference import LiveReference, RecordedReference, RomLimits
-from knee_orthosis_ctrl.supervisor import Supervisor, SupervisorEvent, SupervisorLimits
+from knee_orthosis_ctrl.run_summary import cycles_mask, summarise
+from knee_orthosis_ctrl.supervisor import (Supervisor, SupervisorEvent, SupervisorLimits,
+                                           SupervisorState)
 
 #: timeseries.csv columns of every run (docs/INTERNAL_API.md).
 TIMESERIES_COLUMNS: tuple[str, ...] = (
@@ -49,8 +51,10 @@ ORTHOSIS_COLUMNS: tuple[str, ...] = (
     'motor_speed_rad_s', 'thigh_strap_displacement_mm', 'thigh_strap_force_n',
     'shank_strap_displacement_mm', 'shank_strap_force_n')
 #: columns beyond the agreed ones: the recorded (unclipped) reference, supervisor state, which
-#: limits bind in the first move.
-EXTRA_COLUMNS: tuple[str, ...] = ('recorded_knee_flexion_deg', 'supervisor_state', 'binding')
+#: limits bind in the first move, whether the plant's sample is valid (knee_model.validity), the
+#: supervisor's reason while it is not in normal operation.
+EXTRA_COLUMNS: tuple[str, ...] = ('recorded_knee_flexion_deg', 'supervisor_state', 'binding',
+                                  'model_valid', 'supervisor_reason')
 
 #: timeseries column -> (plant output name, scale to the column's unit).
 _OUTPUT_COLUMNS: dict[str, tuple[str, float]] = {
@@ -302,13 +306,6 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
     return OrthosisDynamics(knee_params, load_orthosis_params(model_path))
 
 
-def _cycles_mask(time_s: np.ndarray, cycles: Sequence[tuple[float, float]]) -> np.ndarray:
-    mask = np.zeros(len(time_s), bool)
-    for t0, t1 in cycles:
-        mask |= (time_s >= t0) & (time_s <= t1)
-    return mask
-
-
 def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None:
     for t0, t1 in cycles:
         if t0 <= t <= t1:
@@ -316,38 +313,148 @@ def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None
     return None
 
 
-def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str = 'left',
-             params_path: str | Path | None = None, compile: bool = True,
-             t_end_s: float | None = None, subject: str | Path | None = None) -> RunResult:
-    """Run the closed loop on a recording and write the run directory ``out_dir`` (new).
+class ClosedLoop:
+    """The loop engine: one :meth:`step` = mocap -> plant femur motion, plant -> controller
+    through the contract's joint-state rows, controller step (MPC + supervisor), controller ->
+    plant, one plant period.  ``knee simulate`` runs it over a recording; the long-session tests
+    drive it step by step and inject faults (:meth:`step` ``state=``).
 
-    ``compile``: the MPC's functions and the plant step in C (cached on disk; the plant step is
-    the model node's, so the lock-step graph equals this run, docs/graph.md); ``False``: the
-    casadi virtual machine for both.
-
-    ``subject``: a ``knee subject`` file; the plant and the controller's model are then the
-    subject's knee for ``side`` (:func:`build_model`), and ``summary.json`` records it under
-    ``subject`` (name and file; ``null`` without one).
-
-    Raises ``FileExistsError`` if ``out_dir`` exists, ``ValueError`` naming the file / field on
-    bad input.
+    ``reference``: the recording's :class:`RecordedReference` (the femur motion and the
+    controller's preview); ``plant``: a ``knee_model.plant.Plant``; ``controller``: a
+    :class:`Controller`; step ``k`` is at the integer-ns stamp ``t0_ns + k dt_ns`` (as the graph
+    carries them).  Each step appends one timeseries row to :attr:`rows` and counts commands out
+    of the actuator's limits (:attr:`out_of_limits`: outside the stroke, faster than the speed
+    limit, or refused by the plant) and where limits bind.
     """
+
+    def __init__(self, mode: str, reference: RecordedReference, plant: Any,
+                 controller: Controller, t0_ns: int, dt_ns: int,
+                 cycles: Sequence[tuple[float, float]] = ()) -> None:
+        from knee_model.plant import ThighInput
+        self.mode = mode
+        self.reference = reference
+        self.plant = plant
+        self.controller = controller
+        self.t0_ns, self.dt_ns = int(t0_ns), int(dt_ns)
+        self.cycles = list(cycles)
+        self.rate_hz = controller.params.rate_hz
+        self.thigh = ThighInput(rate_hz=self.rate_hz)
+        self.rows: list[dict[str, Any]] = []
+        self.out_of_limits = 0
+        self.binding_counts: dict[str, int] = {}
+        self.binding_phases: dict[str, list[float]] = {}
+        self.outputs = plant.model.outputs(plant.x, plant.u, plant.w)
+        self._last: tuple[float, float] | None = None     # (t, u) of the last command
+
+    def time_of(self, k: int) -> float:
+        """The time of step ``k`` (s)."""
+        return stamp_time_s(self.t0_ns + k * self.dt_ns)
+
+    def state_rows(self) -> tuple[dict[str, tuple[float, float]],
+                                  dict[str, tuple[float, float]] | None]:
+        """The plant's joint-state rows as the controller receives them (knee, orthosis)."""
+        from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS, joint_rows
+        names, pos, vel, _ = joint_rows(self.outputs, KNEE_JOINTS)
+        knee = {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
+        if self.mode != 'orthosis':
+            return knee, None
+        names, pos, vel, _ = joint_rows(self.outputs, ORTHOSIS_JOINTS)
+        return knee, {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
+
+    def step(self, k: int, state: str = 'measured') -> dict[str, Any]:
+        """Step ``k``.  ``state``: ``'measured'`` (the plant's rows), ``'nan'`` (the rows with a
+        NaN knee angle, as a broken sensor sends them) or ``'none'`` (no state message this step:
+        a stale state).  Returns the row appended to :attr:`rows`."""
+        ref, plant, controller = self.reference, self.plant, self.controller
+        lim = controller.limits
+        t = self.time_of(k)
+        # mocap -> plant femur motion (as the model node does from /mocap/vicon/joint_states,
+        # at the frame's stamp)
+        i = min(int(round((t - self.time_of(0)) * self.rate_hz)), len(ref.time_s) - 1)
+        self.thigh.update(stamp_time_s(stamp_ns(ref.time_s[i])), float(ref.w[i, 0]),
+                          float(ref.w[i, 1]))
+        plant.w = np.asarray(self.thigh.w, float)
+        if state != 'none':
+            knee_js, orth_js = self.state_rows()
+            if state == 'nan':
+                knee_js[KNEE_JOINT] = (math.nan, math.nan)
+            controller.offer_state(t, knee_js, orth_js)
+        step = controller.step(t)
+        u = step.u
+        too_fast = self._last is not None and abs(u - self._last[1]) > (
+            lim.du_max_m_s * (t - self._last[0]) * (1 + 1e-9) + 1e-12)
+        if not math.isfinite(u) or u < lim.u_min_m or u > lim.u_max_m or too_fast:
+            self.out_of_limits += 1
+        phase = _gait_phase(t, self.cycles)
+        for name in step.result.binding:
+            self.binding_counts[name] = self.binding_counts.get(name, 0) + 1
+            if phase is not None:
+                self.binding_phases.setdefault(name, []).append(phase)
+        outputs = self.outputs
+        q = outputs.get('knee_flexion_rad', float(plant.x[0]))
+        sup = controller.supervisor
+        row = {
+            'time_s': t,
+            'reference_knee_flexion_deg': math.degrees(step.reference_rad),
+            'knee_flexion_deg': math.degrees(q),
+            'knee_error_deg': math.degrees(q - step.reference_rad),
+            'command_m': u,
+            'solve_time_ms': step.result.solve_time_s * 1e3,
+            'solver_ok': int(step.result.ok),
+            'recorded_knee_flexion_deg': math.degrees(float(np.interp(
+                t, ref.time_s, ref.raw_flexion_rad))),
+            'supervisor_state': sup.state.value,
+            'binding': '+'.join(step.result.binding),
+            'model_valid': int(plant.valid),
+            'supervisor_reason': '' if sup.state is SupervisorState.NORMAL else sup.reason,
+        }
+        for col, (name, scale) in _OUTPUT_COLUMNS.items():
+            if col in ORTHOSIS_COLUMNS and self.mode != 'orthosis':
+                continue
+            row[col] = float(outputs.get(name, math.nan)) * scale
+        self.rows.append(row)
+        # controller -> plant
+        if not plant.set_command(u).accepted:
+            self.out_of_limits += 1
+        self.outputs = plant.advance()
+        self._last = (t, u)
+        return row
+
+
+@dataclass
+class LoopSetup:
+    """A closed loop built on a recording (:func:`build_loop`), ready to step."""
+
+    loop: ClosedLoop
+    params: ControllerParams
+    events: list
+    cycles: list[tuple[float, float]]
+    n_steps: int
+    subject: Any = None
+
+
+def build_loop(mode: str, input_path: str | Path, side: str = 'left',
+               params_path: str | Path | None = None, compile: bool = True,
+               t_end_s: float | None = None, subject: Any = None,
+               params: ControllerParams | None = None) -> LoopSetup:
+    """The plant, controller and loop engine of ``knee simulate`` on the recording
+    ``input_path`` (see :func:`simulate`).  ``params``: controller parameters to use instead of
+    those of ``params_path`` (the model's still come from ``params_path``)."""
     from knee_mocap.angles import compute_knee_angles
     from knee_mocap.events import detect_events, full_cycles
     from knee_mocap.recording import load_recording
-    from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS, Plant, ThighInput, joint_rows
+    from knee_model.plant import Plant
 
     if mode not in ('healthy', 'orthosis'):
         raise ValueError(f"simulate: mode '{mode}' not one of healthy, orthosis")
-    out = Path(out_dir)
-    if out.exists():
-        raise FileExistsError(f'{out}: output directory exists (refusing to overwrite)')
     input_path = Path(input_path)
-    params = load_controller_params(params_path, overrides={'mode': mode, 'side': side})
+    if params is None:
+        params = load_controller_params(params_path, overrides={'mode': mode, 'side': side})
     subj = None
     if subject is not None:
-        from knee_model.subject import load_subject
-        subj = load_subject(subject)       # before the recording: a bad file fails fast
+        from knee_model.subject import Subject, load_subject
+        # before the recording: a bad file fails fast
+        subj = subject if isinstance(subject, Subject) else load_subject(subject)
     rec = load_recording(input_path)
     angles = compute_knee_angles(rec)
     if side not in angles.sides:
@@ -366,7 +473,6 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
                   publish_rate_hz=rate_hz, initial_flexion_rad=q0, model=model)
     if compile:
         plant.compile_now()        # the model node's C plant step (docs/graph.md)
-    thigh = ThighInput(rate_hz=rate_hz)
     # step times from integer-ns stamps, as the graph carries them (bit-identical to lock-step)
     t0_ns = stamp_ns(reference.t_start)
     dt_ns = stamp_ns(dt)
@@ -374,117 +480,67 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
     t_last = reference.t_end if t_end_s is None else min(reference.t_end, float(t_end_s))
     controller = Controller(model, params, reference=reference, u0=float(plant.u[0]), t0=t0,
                             compile=compile)
-    lim = controller.limits
     # the full cycles inside the simulated span (all of them unless t_end_s cuts the run short)
     cycles = [(a, b) for a, b in cycles if a >= t0 - 1e-9 and b <= t_last + 1e-9]
-
-    w_series = reference.w
-    rows: list[dict[str, Any]] = []
-    outputs = plant.model.outputs(plant.x, plant.u, plant.w)
+    loop = ClosedLoop(mode, reference, plant, controller, t0_ns, dt_ns, cycles)
     n_steps = int(math.floor((t_last - t0) / dt + 1e-9)) + 1
-    u_prev = float(plant.u[0])
-    t_prev = t0
-    out_of_limits = 0
-    failures = 0
-    binding_counts: dict[str, int] = {}
-    binding_phases: dict[str, list[float]] = {}
-    solve_ms: list[float] = []
-    for k in range(n_steps):
-        t = stamp_time_s(t0_ns + k * dt_ns)
-        # mocap -> plant femur motion (as the model node does from /mocap/vicon/joint_states,
-        # at the frame's stamp)
-        i = min(int(round((t - t0) * rate_hz)), len(reference.time_s) - 1)
-        thigh.update(stamp_time_s(stamp_ns(reference.time_s[i])), float(w_series[i, 0]),
-                     float(w_series[i, 1]))
-        plant.w = np.asarray(thigh.w, float)
-        # plant -> controller through the contract's joint-state rows
-        names, pos, vel, _ = joint_rows(outputs, KNEE_JOINTS)
-        knee_js = {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
-        orth_js = None
-        if mode == 'orthosis':
-            names, pos, vel, _ = joint_rows(outputs, ORTHOSIS_JOINTS)
-            orth_js = {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
-        controller.offer_state(t, knee_js, orth_js)
-        step = controller.step(t)
-        u = step.u
-        too_fast = k > 0 and abs(u - u_prev) > lim.du_max_m_s * (t - t_prev) * (1 + 1e-9) + 1e-12
-        if not math.isfinite(u) or u < lim.u_min_m or u > lim.u_max_m or too_fast:
-            out_of_limits += 1
-        if not step.result.ok:
-            failures += 1
-        solve_ms.append(step.result.solve_time_s * 1e3)
-        phase = _gait_phase(t, cycles)
-        for name in step.result.binding:
-            binding_counts[name] = binding_counts.get(name, 0) + 1
-            if phase is not None:
-                binding_phases.setdefault(name, []).append(phase)
-        q = outputs.get('knee_flexion_rad', float(plant.x[0]))
-        row = {
-            'time_s': t,
-            'reference_knee_flexion_deg': math.degrees(step.reference_rad),
-            'knee_flexion_deg': math.degrees(q),
-            'knee_error_deg': math.degrees(q - step.reference_rad),
-            'command_m': u,
-            'solve_time_ms': step.result.solve_time_s * 1e3,
-            'solver_ok': int(step.result.ok),
-            'recorded_knee_flexion_deg': math.degrees(float(np.interp(
-                t, reference.time_s, reference.raw_flexion_rad))),
-            'supervisor_state': controller.supervisor.state.value,
-            'binding': '+'.join(step.result.binding),
-        }
-        for col, (name, scale) in _OUTPUT_COLUMNS.items():
-            if col in ORTHOSIS_COLUMNS and mode != 'orthosis':
-                continue
-            row[col] = float(outputs.get(name, math.nan)) * scale
-        rows.append(row)
-        # controller -> plant
-        check = plant.set_command(u)
-        if not check.accepted:
-            out_of_limits += 1
-        outputs = plant.advance()
-        u_prev, t_prev = u, t
-    subject_info = None if subj is None else {'name': subj.name, 'file': str(subject)}
-    return _write_run(out, mode, input_path, side, params, rows, events, cycles, controller,
-                      out_of_limits, failures, solve_ms, binding_counts, binding_phases,
-                      subject_info)
+    return LoopSetup(loop, params, events, cycles, n_steps, subj)
 
 
-def _peak(rows: list[dict[str, Any]], col: str) -> float:
-    vals = np.array([r.get(col, math.nan) for r in rows], float)
-    vals = vals[np.isfinite(vals)]
-    return float(np.max(np.abs(vals))) if vals.size else math.nan
+def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str = 'left',
+             params_path: str | Path | None = None, compile: bool = True,
+             t_end_s: float | None = None, subject: str | Path | None = None) -> RunResult:
+    """Run the closed loop on a recording and write the run directory ``out_dir`` (new).
+
+    ``compile``: the MPC's functions and the plant step in C (cached on disk; the plant step is
+    the model node's, so the lock-step graph equals this run, docs/graph.md); ``False``: the
+    casadi virtual machine for both.
+
+    ``subject``: a ``knee subject`` file; the plant and the controller's model are then the
+    subject's knee for ``side`` (:func:`build_model`), and ``summary.json`` records it under
+    ``subject`` (name and file; ``null`` without one).
+
+    Raises ``FileExistsError`` if ``out_dir`` exists, ``ValueError`` naming the file / field on
+    bad input.
+    """
+    out = Path(out_dir)
+    if out.exists():
+        raise FileExistsError(f'{out}: output directory exists (refusing to overwrite)')
+    setup = build_loop(mode, input_path, side, params_path, compile, t_end_s, subject)
+    for k in range(setup.n_steps):
+        setup.loop.step(k)
+    return write_run(out, setup, Path(input_path), side,
+                     None if subject is None else {'name': setup.subject.name,
+                                                   'file': str(subject)})
+
+
+def write_run(out: Path, setup: LoopSetup, input_path: Path, side: str,
+              subject_info: dict[str, str] | None = None) -> RunResult:
+    """Write the run directory of a loop that has been stepped (:func:`simulate`)."""
+    loop = setup.loop
+    return _write_run(out, loop.mode, input_path, side, setup.params, loop.rows, setup.events,
+                      setup.cycles, loop.controller, loop.out_of_limits, loop.binding_counts,
+                      loop.binding_phases, subject_info, loop.plant.validity.as_dict())
 
 
 def _write_run(out: Path, mode: str, input_path: Path, side: str, params: ControllerParams,
                rows: list[dict[str, Any]], events: list, cycles: list[tuple[float, float]],
-               controller: Controller, out_of_limits: int, failures: int, solve_ms: list[float],
-               binding_counts: dict[str, int],
+               controller: Controller, out_of_limits: int, binding_counts: dict[str, int],
                binding_phases: dict[str, list[float]],
-               subject_info: dict[str, str] | None = None) -> RunResult:
-    t = np.array([r['time_s'] for r in rows])
-    err = np.array([r['knee_error_deg'] for r in rows])
-    err_rec = np.array([r['knee_flexion_deg'] - r['recorded_knee_flexion_deg'] for r in rows])
-    mask = _cycles_mask(t, cycles) if cycles else np.ones(len(t), bool)
-    sel = err[mask]
-    per_cycle = [float(np.sqrt(np.mean(err[_cycles_mask(t, [c])] ** 2))) for c in cycles]
+               subject_info: dict[str, str] | None = None,
+               validity: dict[str, Any] | None = None) -> RunResult:
+    columns = list(TIMESERIES_COLUMNS) + (list(ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
+    columns += list(EXTRA_COLUMNS)
+    numeric = [c for c in columns if c not in ('supervisor_state', 'binding', 'supervisor_reason')]
+    series = {c: np.array([r.get(c, math.nan) for r in rows], float) for c in numeric}
     n = len(rows)
-    summary: dict[str, Any] = {
-        'mode': mode,
-        'input': str(input_path),
-        'side': side,
-        'duration_s': float(t[-1] - t[0]) if n > 1 else 0.0,
-        'cycles': len(cycles),
-        'knee_rmse_deg': float(np.sqrt(np.mean(sel ** 2))),
-        'knee_max_abs_error_deg': float(np.max(np.abs(sel))),
+    summary: dict[str, Any] = {'mode': mode, 'input': str(input_path), 'side': side}
+    summary.update(summarise(series, mode, cycles,
+                             supervisor_state=[r['supervisor_state'] for r in rows],
+                             reasons=[r['supervisor_reason'] for r in rows], validity=validity))
+    summary.update({
         'commands_total': n,
         'commands_out_of_limits': int(out_of_limits),
-        'solver_failures': int(failures),
-        'solve_time_ms_p50': float(np.percentile(solve_ms, 50)),
-        'solve_time_ms_p99': float(np.percentile(solve_ms, 99)),
-        # beyond the contract keys:
-        'knee_rmse_per_cycle_deg': per_cycle,
-        'knee_rmse_vs_recording_deg': float(np.sqrt(np.mean(err_rec[mask] ** 2))),
-        'cycle_windows_s': [list(c) for c in cycles],
         'rom_limits_deg': [math.degrees(params.rom_min_rad), math.degrees(params.rom_max_rad)],
         'actuator_limits': {'u_min_m': controller.limits.u_min_m,
                             'u_max_m': controller.limits.u_max_m,
@@ -494,24 +550,12 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
                    'gait_phase_pct': _phase_ranges(binding_phases.get(name, []))}
             for name, count in sorted(binding_counts.items())},
         'supervisor_events': len(controller.events),
+        'solver_restarts': controller.mpc.solver_restarts,
         'controller': {'rate_hz': params.rate_hz, 'horizon_steps': params.horizon_steps,
                        'qp_solver': params.qp_solver},
         'subject': subject_info,
-    }
-    if mode == 'orthosis':
-        summary.update({
-            'strap_force_peak_n': max(_peak(rows, 'thigh_strap_force_n'),
-                                      _peak(rows, 'shank_strap_force_n')),
-            'screw_force_peak_n': _peak(rows, 'screw_force_n'),
-            'motor_torque_peak_nm': _peak(rows, 'motor_torque_nm'),
-            'acl_tension_peak_n': _peak(rows, 'acl_tension_n'),
-            'motor_speed_peak_rad_s': _peak(rows, 'motor_speed_rad_s'),
-        })
-    else:
-        summary['acl_tension_peak_n'] = _peak(rows, 'acl_tension_n')
+    })
     out.mkdir(parents=True, exist_ok=False)
-    columns = list(TIMESERIES_COLUMNS) + (list(ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
-    columns += list(EXTRA_COLUMNS)
     with (out / 'timeseries.csv').open('w', newline='') as fh:
         writer = csv.DictWriter(fh, fieldnames=columns, extrasaction='ignore')
         writer.writeheader()
@@ -528,7 +572,7 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
         for e in controller.events:
             writer.writerow([f'{e.t:.6f}', e.state.value, e.reason])
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
-    return RunResult(out, summary, t, err)
+    return RunResult(out, summary, series['time_s'], series['knee_error_deg'])
 
 
 def _phase_ranges(phases: list[float], gap_pct: float = 3.0) -> list[list[float]]:

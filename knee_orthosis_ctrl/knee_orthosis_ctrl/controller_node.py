@@ -61,7 +61,7 @@ STATUS_TOPIC = '/knee/controller_status'
 #: service (std_srvs/Trigger) that clears a latched fault (``latch_faults: true``).
 RESET_SERVICE = '~/reset_faults'
 STATUS_KEYS = ('command_m', 'solve_time_ms', 'solver_ok', 'status', 'supervisor_state',
-               'out_of_limits', 'binding')
+               'out_of_limits', 'binding', 'supervisor_reason')
 
 
 def _descriptor(name: str, value: Any) -> ParameterDescriptor:
@@ -305,7 +305,9 @@ class ControllerNode(Node):
             if self.controller is None or not self._started:
                 return
             step = self.controller.step(t)
-            state = self.controller.supervisor.state.value
+            sup = self.controller.supervisor
+            state = sup.state.value
+            reason = '' if sup.state is SupervisorState.NORMAL else sup.reason
             lim = self.controller.limits
         self._last_step_t = t
         if not math.isfinite(step.u):     # cannot happen (supervisor), kept as a last guard
@@ -325,7 +327,7 @@ class ControllerNode(Node):
             self.ref_pub.publish(ref)
         r = step.result
         values = (f'{step.u:.12g}', f'{r.solve_time_s * 1e3:.6g}', str(int(r.ok)), r.status,
-                  state, str(int(out)), '+'.join(r.binding))
+                  state, str(int(out)), '+'.join(r.binding), reason)
         diag = DiagnosticArray()
         diag.header.stamp = stamp
         diag.status = [DiagnosticStatus(

@@ -453,9 +453,8 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
             if c in outputs:
                 cols[c].append(float(outputs[c]))
         plant.set_command(step.u)
-        try:
-            outputs = plant.advance()
-        except FloatingPointError:
+        outputs = plant.advance()
+        if plant.nonfinite_ticks:
             return None
     seg = {c: np.asarray(v) for c, v in cols.items() if len(v) == n}
     seg['time_s'] = np.asarray(times)

@@ -1,0 +1,187 @@
+"""The one summariser of a run: the ``summary.json`` numbers from the run's time series.
+
+``knee simulate`` (the offline closed loop) and ``knee launch`` (the bag of the ROS graph) both
+reduce their run to the same columns (``timeseries.csv``, docs/INTERNAL_API.md) and call
+:func:`summarise` on them, so a number means the same in both.
+
+Definitions:
+
+* **tracking**: ``knee_error_deg`` (simulated minus the reference the controller tracked) over the
+  full gait cycles (the whole run when there is none): ``knee_rmse_deg``,
+  ``knee_max_abs_error_deg``, per cycle ``knee_rmse_per_cycle_deg`` / ``..._peak_...``;
+  ``knee_rmse_vs_recording_deg`` against the recorded (unclipped) angle.
+* **drift** (long sessions): the mean per-cycle RMSE of the first :data:`DRIFT_FIRST_CYCLES` and of
+  the last :data:`DRIFT_LAST_CYCLES` cycles, and their difference.
+* **peaks** of loads: over the full gait cycles (never a start-up transient), over the samples the
+  plant reports valid (``model_valid``; an invalid sample is counted in
+  ``model_validity_violations`` instead, :mod:`knee_model.validity`).
+* **faults**: every episode in which the supervisor was not in normal operation (hold, ramp to
+  safe, latched), with its start, its end (the step it was normal again; ``null`` if the run ended
+  first), its duration, the deepest state reached and the reason it started.
+
+The per-cycle tables and plots of a run (load peaks per cycle, the drift plot) are ``knee
+report``'s (:mod:`knee_bringup.metrics`), on the same definitions.
+
+Pure numpy, no rclpy.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+#: cycles at the start and the end of a run compared for drift.
+DRIFT_FIRST_CYCLES = 5
+DRIFT_LAST_CYCLES = 20
+#: summary key -> the timeseries columns whose largest |value| it is (both modes / orthosis).
+PEAK_KEYS: dict[str, tuple[str, ...]] = {
+    'acl_tension_peak_n': ('acl_tension_n',),
+    'pcl_tension_peak_n': ('pcl_tension_n',),
+    'quadriceps_tension_peak_n': ('quadriceps_tension_n',),
+    'contact_force_peak_n': ('contact_force_n',),
+}
+ORTHOSIS_PEAK_KEYS: dict[str, tuple[str, ...]] = {
+    'strap_force_peak_n': ('thigh_strap_force_n', 'shank_strap_force_n'),
+    'screw_force_peak_n': ('screw_force_n',),
+    'motor_torque_peak_nm': ('motor_torque_nm',),
+    'motor_speed_peak_rad_s': ('motor_speed_rad_s',),
+}
+#: supervisor states, least to most severe (knee_orthosis_ctrl.supervisor.SupervisorState).
+_SEVERITY = ('normal', 'hold', 'ramp_to_safe', 'latched')
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One episode out of normal operation."""
+
+    start_s: float
+    end_s: float | None
+    state: str
+    reason: str
+
+    def as_dict(self, t_end: float) -> dict[str, Any]:
+        end = self.end_s if self.end_s is not None else t_end
+        return {'start_s': round(self.start_s, 6),
+                'end_s': None if self.end_s is None else round(self.end_s, 6),
+                'duration_s': round(end - self.start_s, 6), 'state': self.state,
+                'reason': self.reason}
+
+
+def cycles_mask(time_s: np.ndarray, cycles: Sequence[tuple[float, float]]) -> np.ndarray:
+    """Samples inside any of the cycles ``(t0, t1)`` (both ends included)."""
+    mask = np.zeros(len(time_s), bool)
+    for t0, t1 in cycles:
+        mask |= (time_s >= t0) & (time_s <= t1)
+    return mask
+
+
+def _rms(values: np.ndarray) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(v ** 2))) if v.size else None
+
+
+def _peak_abs(values: np.ndarray) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(np.max(np.abs(v))) if v.size else None
+
+
+def _rank(state: str) -> int:
+    return _SEVERITY.index(state) if state in _SEVERITY else len(_SEVERITY)
+
+
+def fault_episodes(time_s: np.ndarray, supervisor_state: Sequence[str],
+                   reasons: Sequence[str] | None = None) -> list[Fault]:
+    """The episodes out of ``normal`` in the per-step supervisor state (empty strings: unknown,
+    taken as normal).  ``reasons``: per-step reason text, the one at an episode's first step is
+    its reason."""
+    faults: list[Fault] = []
+    start: int | None = None
+    worst = 'normal'
+    for i, state in enumerate(supervisor_state):
+        state = state or 'normal'
+        if state != 'normal':
+            if start is None:
+                start, worst = i, state
+            elif _rank(state) > _rank(worst):
+                worst = state
+        elif start is not None:
+            faults.append(Fault(float(time_s[start]), float(time_s[i]), worst,
+                                reasons[start] if reasons is not None else ''))
+            start = None
+    if start is not None:
+        faults.append(Fault(float(time_s[start]), None, worst,
+                            reasons[start] if reasons is not None else ''))
+    return faults
+
+
+def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tuple[float, float]],
+              supervisor_state: Sequence[str] | None = None,
+              reasons: Sequence[str] | None = None,
+              validity: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The summary keys a run's time series gives.
+
+    ``series``: the timeseries columns (arrays of one length; ``time_s``, ``knee_error_deg``,
+    ``knee_flexion_deg``, ``recorded_knee_flexion_deg``, ``solver_ok``, ``solve_time_ms``, the
+    load columns, optionally ``model_valid`` (1/0)).  ``cycles``: the full gait cycles in the run.
+    ``validity``: the plant's ``model_validity_*`` keys (:class:`knee_model.validity.
+    ValidityMonitor`), copied into the summary.
+    """
+    t = np.asarray(series['time_s'], float)
+    n = t.size
+    err = np.asarray(series['knee_error_deg'], float)
+    in_cycles = cycles_mask(t, cycles) if cycles else np.ones(n, bool)
+    valid = np.asarray(series.get('model_valid', np.ones(n)), float) == 1
+    rec = np.asarray(series.get('recorded_knee_flexion_deg', np.full(n, math.nan)), float)
+    err_rec = np.asarray(series['knee_flexion_deg'], float) - rec
+    masks = [cycles_mask(t, [c]) for c in cycles]
+    per_rmse = [_rms(err[m]) for m in masks]
+    per_peak = [_peak_abs(err[m]) for m in masks]
+    ok = np.asarray(series.get('solver_ok', np.full(n, math.nan)), float)
+    solve = np.asarray(series.get('solve_time_ms', np.full(n, math.nan)), float)
+    solve = solve[np.isfinite(solve)]
+    summary: dict[str, Any] = {
+        'duration_s': float(t[-1] - t[0]) if n > 1 else 0.0,
+        'cycles': len(cycles),
+        'knee_rmse_deg': _rms(err[in_cycles]),
+        'knee_max_abs_error_deg': _peak_abs(err[in_cycles]),
+        'solver_failures': int(np.sum(ok[np.isfinite(ok)] != 1)) if np.isfinite(ok).any()
+        else None,
+        'solve_time_ms_p50': float(np.percentile(solve, 50)) if solve.size else None,
+        'solve_time_ms_p99': float(np.percentile(solve, 99)) if solve.size else None,
+        'solve_time_ms_max': float(np.max(solve)) if solve.size else None,
+        'knee_rmse_per_cycle_deg': per_rmse,
+        'knee_peak_error_per_cycle_deg': per_peak,
+        'knee_rmse_vs_recording_deg': _rms(err_rec[in_cycles]),
+        'cycle_windows_s': [[float(a), float(b)] for a, b in cycles],
+    }
+    good = [r for r in per_rmse if r is not None]
+    if good:
+        first = good[:DRIFT_FIRST_CYCLES]
+        last = good[-DRIFT_LAST_CYCLES:]
+        summary['drift'] = {
+            'first_cycles': len(first), 'last_cycles': len(last),
+            'knee_rmse_first_cycles_deg': float(np.mean(first)),
+            'knee_rmse_last_cycles_deg': float(np.mean(last)),
+            'change_deg': float(np.mean(last) - np.mean(first))}
+    peak_span = in_cycles & valid
+    keys = dict(PEAK_KEYS, **(ORTHOSIS_PEAK_KEYS if mode == 'orthosis' else {}))
+    for key, cols in keys.items():
+        present = [np.asarray(series[c], float) for c in cols if c in series]
+        if present:
+            summary[key] = _peak_abs(np.concatenate([p[peak_span] for p in present]))
+    summary['peaks_over'] = ('full gait cycles, valid plant samples' if cycles
+                             else 'the whole run (no full gait cycle), valid plant samples')
+    summary.update({'model_validity_violations': int(np.sum(~valid)),
+                    'model_validity_first_s': float(t[np.argmax(~valid)]) if (~valid).any()
+                    else None,
+                    'model_validity_first_reason': None})
+    if validity:
+        summary.update(validity)
+    if supervisor_state is not None:
+        faults = fault_episodes(t, supervisor_state, reasons)
+        summary['faults'] = [f.as_dict(float(t[-1])) for f in faults]
+        summary['faults_total'] = len(faults)
+        summary['time_in_fault_s'] = float(sum(d['duration_s'] for d in summary['faults']))
+    return summary
