@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from knee_bringup.bagutil import read_messages
-from knee_bringup.graph import COMMAND_TOPIC, STATUS_TOPIC
+from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
 from knee_bringup.launcher import bundled_input
 from knee_bringup.recorder import jazzy_typestore
 from knee_orthosis_ctrl.closed_loop import simulate
@@ -126,3 +126,22 @@ def test_graph_equals_simulate(runs) -> None:
         assert summary[key] == offline_summary[key], key
     assert math.isfinite(summary['solve_time_ms_p50']) and math.isfinite(summary['solve_time_ms_p99'])
     assert summary['cycles'] == offline_summary['cycles']
+    # one summariser: the run's knee numbers, load peaks (full cycles, valid samples) and the
+    # plant's validity are those of knee simulate (the plant's status on /knee/model_status)
+    for key in ('knee_rmse_deg', 'knee_max_abs_error_deg', 'acl_tension_peak_n',
+                'contact_force_peak_n'):
+        assert summary[key] == pytest.approx(offline_summary[key], rel=0.05, abs=0.05), key
+    assert summary['model_validity_violations'] == offline_summary['model_validity_violations']
+    assert summary['faults'] == offline_summary['faults'] == []
+
+
+def test_model_status_is_published_and_recorded(runs) -> None:
+    _, launch, _, _ = runs
+    store = jazzy_typestore()
+    status = [store.deserialize_cdr(m.data, m.msgtype)
+              for m in read_messages(launch / 'bag', topics=[MODEL_STATUS_TOPIC])]
+    # at least once per second of plant time (2.9 s walk), every one valid
+    assert len(status) >= 3
+    values = [{kv.key: kv.value for kv in s.status[0].values} for s in status]
+    assert all(v['model_validity_violations'] == '0' and v['sample_valid'] == '1'
+               for v in values)

@@ -221,3 +221,80 @@ def test_bad_parameter_is_a_one_line_error(arg: str, field: str, tmp_path) -> No
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and field in lines[0]
+
+
+@pytest.fixture(scope='module')
+def latched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """latch_faults:=true: track, lose the reference for 1.2 s (stale, hold 0.5 s, then the ramp
+    to safe latches), get it back (still latched), reset through ~/reset_faults, track again."""
+    from std_srvs.srv import Trigger
+    log_dir = tmp_path_factory.mktemp('ros_log_latch')
+    env = dict(os.environ, ROS_LOG_DIR=str(log_dir), PYTHONUNBUFFERED='1')
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'knee_orthosis_ctrl.controller_node', '--ros-args',
+         '-p', 'mode:=healthy', '-p', 'side:=left', '-p', 'compile:=false',
+         '-p', 'latch_faults:=true'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init()
+    plant = Plant(load_knee_params(), mode='healthy', integration_rate_hz=1000.0,
+                  publish_rate_hz=RATE_HZ, initial_flexion_rad=0.5)
+    node = Harness(plant)
+    client = node.create_client(Trigger, '/controller_node/reset_faults')
+    phases: dict = {}
+
+    def call() -> object:
+        future = client.call_async(Trigger.Request())
+        end = time.monotonic() + 10.0
+        while not future.done() and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        return future.result()
+    try:
+        deadline = time.monotonic() + 90.0
+        while not node.commands and time.monotonic() < deadline and proc.poll() is None:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        assert client.wait_for_service(timeout_sec=10.0)
+        spin_for(node, 2.0)
+        phases['idle_reset'] = call()                   # nothing latched yet
+        node.send_reference = False
+        spin_for(node, 1.2)
+        node.send_reference = True
+        phases['t_back'] = time.monotonic() - node.t0
+        spin_for(node, 2.5)
+        phases['t_reset'] = time.monotonic() - node.t0
+        phases['reset'] = call()
+        spin_for(node, 3.0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    phases.update(commands=np.array(node.commands), output=out, returncode=proc.returncode,
+                  log=np.array(node.log))
+    return phases
+
+
+def test_latched_fault_holds_the_safe_posture_until_the_reset_service(latched_run: dict) -> None:
+    *_, safe_u = limits()
+    run = latched_run
+    out = run['output']
+    assert run['idle_reset'] is not None and not run['idle_reset'].success
+    assert 'supervisor: latched' in out, out[-3000:]
+    cmds = run['commands']
+    # the reference is back for 2.5 s, but the latched supervisor stays at the safe command
+    latched = cmds[(cmds[:, 0] > run['t_back'] + 1.5) & (cmds[:, 0] < run['t_reset']), 1]
+    assert latched.size > 50 and np.allclose(latched, safe_u, atol=1e-9)
+    assert run['reset'].success and 'cleared' in run['reset'].message
+    assert 'supervisor: normal' in out and 'latch cleared by reset' in out
+    # after the reset it commands again and the knee follows the reference
+    after = cmds[cmds[:, 0] > run['t_reset'] + 1.0, 1]
+    assert after.size > 50 and np.ptp(after) > 1e-3
+    log = run['log']
+    late = log[log[:, 0] > run['t_reset'] + 2.0]
+    assert np.sqrt(np.mean(np.degrees(late[:, 2] - late[:, 1]) ** 2)) < 6.0
+    assert run['returncode'] == 0

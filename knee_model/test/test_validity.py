@@ -1,0 +1,69 @@
+"""The plant's validity bounds (knee_model.validity) and the plant never reporting a
+non-finite state."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.constants import g
+
+from knee_model.dynamics import KneeDynamics
+from knee_model.linkage import FLEXION_RANGE_RAD
+from knee_model.params import default_params
+from knee_model.plant import Plant
+from knee_model.validity import (MAX_LOAD_BODY_WEIGHTS, ValidityLimits, ValidityMonitor,
+                                 violation)
+
+
+def test_bounds_are_ten_body_weights_and_the_assembly_range() -> None:
+    knee = default_params()
+    lim = ValidityLimits.of_model(KneeDynamics(knee))
+    assert lim.max_load_n == pytest.approx(MAX_LOAD_BODY_WEIGHTS * knee.body_mass_kg * g)
+    assert (lim.flexion_min_rad, lim.flexion_max_rad) == FLEXION_RANGE_RAD
+    ok = {'knee_flexion_rad': 0.5, 'acl_tension_n': 300.0, 'thigh_strap_force_n': -150.0}
+    assert violation(ok, lim) == ''
+    assert 'acl_tension_n' in violation({**ok, 'acl_tension_n': 1.01 * lim.max_load_n}, lim)
+    assert 'thigh_strap_force_n' in violation({**ok, 'thigh_strap_force_n': -1e5}, lim)
+    assert 'assembles' in violation({**ok, 'knee_flexion_rad': math.radians(-25.0)}, lim)
+    assert 'not finite' in violation({**ok, 'pcl_tension_n': math.nan}, lim)
+
+
+def test_monitor_counts_and_keeps_the_first() -> None:
+    mon = ValidityMonitor(ValidityLimits(body_weight_n=700.0))
+    assert mon.check(0.1, {'acl_tension_n': 100.0})
+    assert not mon.check(0.2, {'acl_tension_n': 8000.0})
+    assert not mon.check(0.3, {'knee_flexion_rad': 3.0})
+    assert mon.as_dict() == {'model_validity_violations': 2, 'model_validity_first_s': 0.2,
+                             'model_validity_first_reason': mon.first_reason}
+    assert 'acl_tension_n 8000 N above 10 body weights (7000 N)' == mon.first_reason
+
+
+def test_a_non_finite_tick_is_rejected_and_counted() -> None:
+    plant = Plant(default_params(), 'healthy', 1000.0, 100.0, initial_flexion_rad=0.4)
+    for _ in range(5):
+        plant.advance()
+    assert plant.valid and plant.validity.violations == 0
+    x_before = plant.x.copy()
+    out_before = dict(plant.outputs)
+    plant.w = np.array([math.nan, 0.0, 0.0])           # a broken femur input
+    out = plant.advance()
+    assert np.array_equal(plant.x, x_before) and np.all(np.isfinite(plant.x))
+    assert out == out_before                            # the last valid sample, not NaN
+    assert not plant.valid and plant.nonfinite_ticks == 1
+    assert plant.validity.violations == 1
+    assert plant.validity.first_time_s == pytest.approx(0.06)
+    assert 'not finite' in plant.validity.first_reason
+    plant.w = np.zeros(3)
+    plant.advance()
+    assert plant.valid and plant.validity.violations == 1
+
+
+def test_loads_above_the_bound_are_counted_by_the_plant() -> None:
+    """A real plant sample above a (deliberately low) bound is counted, with its time."""
+    plant = Plant(default_params(), 'healthy', 1000.0, 100.0, initial_flexion_rad=0.4)
+    plant.validity = ValidityMonitor(ValidityLimits(body_weight_n=1.0, max_load_body_weights=1.0))
+    plant.advance()
+    assert not plant.valid
+    assert plant.validity.first_time_s == pytest.approx(0.01)
+    assert 'above 1 body weights' in plant.validity.first_reason

@@ -1,0 +1,64 @@
+"""The one summariser (run_summary.summarise) on series whose answer is known by hand."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from knee_orthosis_ctrl.run_summary import fault_episodes, summarise
+
+T = np.round(np.arange(0.0, 3.0, 0.01), 10)
+
+
+def _series(**cols: np.ndarray) -> dict[str, np.ndarray]:
+    n = T.size
+    base = {'time_s': T, 'knee_error_deg': np.full(n, 1.0), 'knee_flexion_deg': np.zeros(n),
+            'recorded_knee_flexion_deg': np.zeros(n), 'solver_ok': np.ones(n),
+            'solve_time_ms': np.full(n, 1.0), 'acl_tension_n': np.full(n, 100.0)}
+    base.update(cols)
+    return base
+
+
+def test_peaks_skip_the_start_up_and_invalid_samples() -> None:
+    acl = np.full(T.size, 100.0)
+    acl[2] = 1483.0                      # start-up transient before the first heel strike
+    acl[150] = 9e4                       # a sample the plant reported invalid
+    acl[120] = 250.0                     # the real peak, inside a cycle
+    valid = np.ones(T.size)
+    valid[150] = 0
+    s = summarise(_series(acl_tension_n=acl, model_valid=valid), 'healthy',
+                  [(0.5, 1.5), (1.5, 2.5)])
+    assert s['acl_tension_peak_n'] == 250.0
+    assert s['model_validity_violations'] == 1 and s['model_validity_first_s'] == 1.5
+    assert s['cycles'] == 2 and s['knee_rmse_deg'] == pytest.approx(1.0)
+    assert s['peaks_over'].startswith('full gait cycles')
+
+
+def test_drift_compares_the_first_five_and_the_last_twenty_cycles() -> None:
+    t = np.round(np.arange(0.0, 30.0, 0.01), 10)
+    err = np.where(t < 9.0, 1.0, 1.5)            # the last 20 cycles start at 9 s
+    cycles = [(float(a), float(a + 1.0)) for a in range(29)]
+    s = summarise({'time_s': t, 'knee_error_deg': err, 'knee_flexion_deg': np.zeros(t.size)},
+                  'healthy', cycles)
+    d = s['drift']
+    assert (d['first_cycles'], d['last_cycles']) == (5, 20)
+    assert d['knee_rmse_first_cycles_deg'] == pytest.approx(1.0)
+    assert d['knee_rmse_last_cycles_deg'] == pytest.approx(1.5)
+    assert d['change_deg'] == pytest.approx(0.5)
+    assert len(s['knee_rmse_per_cycle_deg']) == 29
+
+
+def test_fault_episodes_with_start_end_state_and_reason() -> None:
+    states = ['normal'] * 10 + ['hold'] * 5 + ['ramp_to_safe'] * 5 + ['normal'] * 5 + ['hold'] * 3
+    reasons = [''] * 10 + ['input stale'] * 10 + [''] * 5 + ['qp failed'] * 3
+    t = np.arange(len(states)) * 0.01
+    eps = fault_episodes(t, states, reasons)
+    assert [(e.start_s, e.end_s, e.state, e.reason) for e in eps] == [
+        (pytest.approx(0.10), pytest.approx(0.20), 'ramp_to_safe', 'input stale'),
+        (pytest.approx(0.25), None, 'hold', 'qp failed')]
+    s = summarise({'time_s': t, 'knee_error_deg': np.zeros(t.size),
+                   'knee_flexion_deg': np.zeros(t.size)}, 'healthy', [], supervisor_state=states,
+                  reasons=reasons)
+    assert s['faults_total'] == 2
+    assert s['faults'][1]['end_s'] is None
+    assert s['faults'][1]['duration_s'] == pytest.approx(0.02)
+    assert s['time_in_fault_s'] == pytest.approx(0.12)
