@@ -95,6 +95,20 @@ class Harness(Node):
             self.knee_pub.publish(broken)
 
 
+def _stop(node: Node, proc: subprocess.Popen) -> str:
+    """Tear down the harness, SIGINT the controller node; its output."""
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out
+
+
 def spin_for(node: Node, seconds: float) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -136,15 +150,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         phases['t_stop'] = t_stop
         phases['alive'] = proc.poll() is None
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = _stop(node, proc)
     phases.update(commands=node.commands, references=node.references, statuses=node.statuses,
                   output=out,
                   returncode=proc.returncode, plant=plant)
@@ -265,15 +271,7 @@ def latched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         phases['reset'] = call()
         spin_for(node, 3.0)
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            out, _ = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = _stop(node, proc)
     phases.update(commands=np.array(node.commands), output=out, returncode=proc.returncode,
                   log=np.array(node.log))
     return phases
