@@ -20,7 +20,8 @@ setup(
     zip_safe=True,
     maintainer='knee-sim team',
     maintainer_email='knee-sim@example.org',
-    description='Planar knee linkage (cruciate four-bar, patella, quadriceps) and active orthosis: kinematics, dynamics and the plant node.',
+    description=('Planar knee linkage (cruciate four-bar, patella, quadriceps) and active orthosis: '
+                 'kinematics, dynamics and the plant node.'),
     license='MIT',
     tests_require=['pytest'],
     entry_points={

@@ -20,7 +20,8 @@ setup(
     zip_safe=True,
     maintainer='knee-sim team',
     maintainer_email='knee-sim@example.org',
-    description='Model-predictive control (casadi) of the quadriceps or the orthosis ball screw, with a safety supervisor.',
+    description=('Model-predictive control (casadi) of the quadriceps or the orthosis ball screw, '
+                 'with a safety supervisor.'),
     license='MIT',
     tests_require=['pytest'],
     entry_points={

@@ -111,7 +111,8 @@ def compile_function(fn: ca.Function, cache_dir: Path | None = None, opt_flags: 
                 cg.add(fn)
                 cg.generate(tmp + os.sep)
                 out = Path(tmp) / lib.name
-                proc = subprocess.Popen([cc, *opt_flags, '-shared', '-fPIC', '-o', str(out), str(Path(tmp) / src), '-lm'],
+                proc = subprocess.Popen([cc, *opt_flags, '-shared', '-fPIC', '-o', str(out),
+                                         str(Path(tmp) / src), '-lm'],
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                         start_new_session=True)
                 _RUNNING[proc] = tmp

@@ -80,7 +80,6 @@ def _descriptor(description: str, bounds: Any, floating: bool) -> Any:
 
 def make_node_class() -> type:
     """Build the rclpy node class (rclpy imported here, not at module import)."""
-    import rclpy
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from rclpy.time import Time

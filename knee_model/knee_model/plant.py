@@ -81,7 +81,8 @@ class ThighInput:
 
     def update(self, t_s: float, angle_rad: float, rate_rad_s: float | None = None) -> bool:
         """Feed one sample; False if rejected."""
-        if not (math.isfinite(t_s) and math.isfinite(angle_rad)) or (rate_rad_s is not None and not math.isfinite(rate_rad_s)):
+        if not (math.isfinite(t_s) and math.isfinite(angle_rad)) or (
+                rate_rad_s is not None and not math.isfinite(rate_rad_s)):
             return False
         if self._last is None:
             rate = 0.0 if rate_rad_s is None else float(rate_rad_s)

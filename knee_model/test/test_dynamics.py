@@ -159,7 +159,8 @@ def test_f_is_smooth_through_the_muscle_switch(model: KneeDynamics) -> None:
             zp, zm = z.copy(), z.copy()
             zp[k] += h
             zm[k] -= h
-            fd = (np.asarray(model.f(zp[:2], zp[2], np.zeros(3))) - np.asarray(model.f(zm[:2], zm[2], np.zeros(3)))) / (2 * h)
+            fd = (np.asarray(model.f(zp[:2], zp[2], np.zeros(3)))
+                  - np.asarray(model.f(zm[:2], zm[2], np.zeros(3)))) / (2 * h)
             assert np.allclose(jz[:, k], fd.ravel(), rtol=1e-4, atol=1e-3)
     # both tensions are non-negative at the switch and their difference is the servo force
     out = model.outputs(np.array([q, 0.0]), lq, np.zeros(3))
@@ -202,7 +203,8 @@ def test_cruciate_loading_switches_where_the_shear_changes_sign(params) -> None:
         weight = (p.tibia_mass_kg + p.foot_mass_kg) * G * np.array([-1.0, 0.0])   # lab down = femur -x
         femur_on_tibia = -(pin_on_tibia + weight + f_h * e_h)
         sl = p.plateau_posterior_slope_rad
-        t_dir = np.array([[math.cos(-q), -math.sin(-q)], [math.sin(-q), math.cos(-q)]]) @ np.array([math.cos(sl), math.sin(sl)])
+        rot = np.array([[math.cos(-q), -math.sin(-q)], [math.sin(-q), math.cos(-q)]])
+        t_dir = rot @ np.array([math.cos(sl), math.sin(sl)])
         shear.append(float(femur_on_tibia @ t_dir))
         acl.append(out['acl_tension_n'])
         pcl.append(out['pcl_tension_n'])

@@ -35,7 +35,7 @@ import yaml
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
 from knee_orthosis_ctrl.reference import LiveReference, RecordedReference, RomLimits
-from knee_orthosis_ctrl.run_summary import cycles_mask, summarise
+from knee_orthosis_ctrl.run_summary import summarise
 from knee_orthosis_ctrl.supervisor import (Supervisor, SupervisorEvent, SupervisorLimits,
                                            SupervisorState)
 

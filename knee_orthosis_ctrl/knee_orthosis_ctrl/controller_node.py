@@ -74,10 +74,12 @@ def _descriptor(name: str, value: Any) -> ParameterDescriptor:
         if spec.choices:
             desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
     elif isinstance(value, int):
+        assert spec.min_value is not None and spec.max_value is not None, name
         desc.type = ParameterType.PARAMETER_INTEGER
         desc.integer_range = [IntegerRange(from_value=int(spec.min_value),
                                            to_value=int(spec.max_value), step=1)]
     else:
+        assert spec.min_value is not None and spec.max_value is not None, name
         desc.type = ParameterType.PARAMETER_DOUBLE
         desc.floating_point_range = [FloatingPointRange(from_value=float(spec.min_value),
                                                         to_value=float(spec.max_value),
@@ -280,7 +282,7 @@ class ControllerNode(Node):
                     return
                 if not self._started:
                     src, joint = ACTUATOR_JOINT[self.mode]
-                    table = self._knee if src == 'knee' else self._orthosis
+                    table = (self._knee if src == 'knee' else self._orthosis) or {}
                     u_meas = table.get(joint, (math.nan, math.nan))[0]
                     u0 = u_meas
                     if self.lockstep:

@@ -31,6 +31,8 @@ from knee_orthosis_ctrl.supervisor import SupervisorState
 BUNDLED = _default_input()
 #: per-cycle RMSE of each of the last 20 cycles within this of the first 5 cycles' mean (deg).
 DRIFT_TOLERANCE_DEG = 0.3
+#: the bundled walk's length: the stress walk jumps back every 293 frames at 100 Hz (s).
+SEAM_PERIOD_S = 2.93
 #: after a fault clears, normal operation again within (s).
 RECOVERY_LIMIT_S = 0.5
 
@@ -149,7 +151,14 @@ def test_stress_walk_with_injected_faults_recovers_within_half_a_second(
     for f in s['faults']:
         assert f['end_s'] is not None, f
         assert f['duration_s'] <= setup.params.stale_timeout_s + 0.2 + RECOVERY_LIMIT_S, f
-    assert s['faults'][-1]['end_s'] < t[-1]
+    assert not s['faults'] or s['faults'][-1]['end_s'] < t[-1]
+    # the plant leaves the model's validity only where the femur teleports (the seams: a jump of
+    # the thigh angle is an unbounded acceleration), a few samples each, and says so
+    bad = t[np.array([r['model_valid'] for r in loop.rows]) == 0]
+    seams = loop.reference.time_s[0] + np.arange(1, STRESS_WALK_COPIES) * SEAM_PERIOD_S
+    assert s['model_validity_violations'] == bad.size > 0
+    assert np.all(np.min(np.abs(bad[:, None] - seams[None, :]), axis=1) <= 0.15)
+    assert bad.size <= 8 * (STRESS_WALK_COPIES - 1)
     # between the faults it tracks: the cycles away from the injections as on the bundled walk
     assert np.median(s['knee_rmse_per_cycle_deg']) <= (0.3 if mode == 'healthy' else 2.0)
 
