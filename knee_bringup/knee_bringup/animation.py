@@ -105,7 +105,7 @@ def render_gif(scenes: Sequence[Scene], path: Path, fps: int = DEFAULT_FPS,
         raise ValueError(f'{path}: cursor needs one value per frame ({len(scenes)})')
     n_panels = 1 + (close_up is not None) + (curve is not None)
     fig = Figure(figsize=(3.6 * n_panels + 0.6, 4.6), dpi=DPI, layout='constrained')
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)          # attaches itself as fig.canvas
     axes = list(np.atleast_1d(fig.subplots(1, n_panels)))
     first = scenes[0]
     xlim, ylim = _limits(scenes)
@@ -131,6 +131,7 @@ def render_gif(scenes: Sequence[Scene], path: Path, fps: int = DEFAULT_FPS,
         ax_curve.set_xlim(float(x[0]), float(x[-1]))
         ax_curve.grid(alpha=0.3)
         ax_curve.legend(loc='upper left', fontsize=8)
+        assert cursor is not None           # a curve comes with its cursor (checked above)
         line_cursor = ax_curve.axvline(float(cursor[0]), color='0.3', linewidth=1.0)
     if title:
         fig.suptitle(title, fontsize=10)
@@ -142,7 +143,6 @@ def render_gif(scenes: Sequence[Scene], path: Path, fps: int = DEFAULT_FPS,
         moving += [*art['lines'].values(), *art['circles'].values(), art['joints']]
     for artist in moving:
         artist.set_animated(True)
-    canvas = fig.canvas
     canvas.draw()
     fig.set_layout_engine('none')
     background = canvas.copy_from_bbox(fig.bbox)
@@ -162,6 +162,7 @@ def render_gif(scenes: Sequence[Scene], path: Path, fps: int = DEFAULT_FPS,
             art['joints'].set_data(*np.asarray(scene.joints).reshape(-1, 2).T)
         caption.set_text(scene.caption)
         if line_cursor is not None:
+            assert cursor is not None       # set with the curve
             line_cursor.set_xdata([float(cursor[i])] * 2)
         canvas.restore_region(background)
         for artist in sorted(moving, key=lambda a: a.get_zorder()):

@@ -20,10 +20,11 @@ import json
 import math
 import mmap
 import tempfile
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rosbags.interfaces import Connection
@@ -393,15 +394,16 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     run_dir = Path(run_dir)
     store = jazzy_typestore()
     # times in integer ns (header stamp if set, else the recorder's time), seconds at the end
-    series: dict[str, list[tuple[int, object]]] = {}
+    # the messages are of the typestore's generated classes (``Any``: attributes per type)
+    series: dict[str, list[tuple[int, Any]]] = {}
     for m in read_messages(bag):
         msg = store.deserialize_cdr(m.data, m.msgtype)
         stamp = getattr(getattr(msg, 'header', None), 'stamp', None)
-        t_ns = m.timestamp_ns
+        msg_ns = m.timestamp_ns
         # a stamped message keeps its stamp, zero included (a recording starts at t = 0)
         if stamp is not None:
-            t_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        series.setdefault(m.topic, []).append((t_ns, msg))
+            msg_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        series.setdefault(m.topic, []).append((msg_ns, msg))
     states = series.get('/knee/joint_states', [])
     if len(states) < 2:
         raise BagError(f'{bag}: {len(states)} /knee/joint_states messages, need at least 2')
@@ -416,10 +418,11 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
         if col not in ('time_s', 'command_m'):
             cols[col] = np.array([_column(o, col) for o in knee_out])
 
-    def held(topic: str, get: object) -> np.ndarray:
+    def held(topic: str, get: Callable[..., float]) -> np.ndarray:
+        """``get(message)`` of the messages on ``topic``, held at the joint-state times."""
         rows = series.get(topic, [])
         times = np.array([r[0] for r in rows], dtype=np.int64)
-        values = np.array([get(r[1]) for r in rows], dtype=float)  # type: ignore[operator]
+        values = np.array([get(r[1]) for r in rows], dtype=float)
         return _held(times, values, t_ns)
 
     ref_rad = held('/knee/reference', lambda m: _knee_angle(m, side))

@@ -246,7 +246,8 @@ def _import_locations(package: str) -> list[Path]:
     tree's outer ``<package>/`` folder) besides the editable install's real package.
     """
     module = importlib.import_module(package)
-    places = [Path(module.__file__).parent] if getattr(module, '__file__', None) else []
+    module_file: str | None = getattr(module, '__file__', None)
+    places = [Path(module_file).parent] if module_file else []
     places += [Path(p) for p in getattr(module, '__path__', [])]
     return [p.resolve() for p in places]
 
@@ -332,19 +333,24 @@ def _table_value(value: ParamValue) -> object:
     return ('$arg', value.name) if isinstance(value, Arg) else value
 
 
+def _launch_entry(s: NodeSpec) -> dict[str, object]:
+    """One node of :func:`launch_table` (with ``condition`` only if the node has one)."""
+    entry: dict[str, object] = {'package': s.package, 'executable': s.executable, 'name': s.name,
+                                'param_files': [list(p) for p in s.param_files],
+                                'parameters': {k: _table_value(v) for k, v in s.parameters.items()},
+                                'remappings': [list(r) for r in s.remappings]}
+    if s.condition:
+        entry['condition'] = s.condition
+    return entry
+
+
 def launch_table() -> dict[str, dict[str, list[dict[str, object]]]]:
     """The graph as plain data (what ``knee.launch.py`` embeds): measurement -> mode -> nodes."""
     table: dict[str, dict[str, list[dict[str, object]]]] = {}
     for measurement in MEASUREMENTS:
         table[measurement] = {}
         for mode in MODES:
-            table[measurement][mode] = [
-                {'package': s.package, 'executable': s.executable, 'name': s.name,
-                 'param_files': [list(p) for p in s.param_files],
-                 'parameters': {k: _table_value(v) for k, v in s.parameters.items()},
-                 'remappings': [list(r) for r in s.remappings]}
-                 | ({'condition': s.condition} if s.condition else {})
-                for s in build_graph(mode, measurement, markers=True)]
+            table[measurement][mode] = [_launch_entry(s) for s in build_graph(mode, measurement, markers=True)]
     return table
 
 

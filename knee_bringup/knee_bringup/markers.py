@@ -130,7 +130,7 @@ def _colour(group: str, load_n: float | None = None) -> ColorRGBA:
     return ColorRGBA(r=r, g=g, b=b, a=a)
 
 
-def _point(xy: Sequence[float]) -> Point:
+def _point(xy: Sequence[float] | np.ndarray) -> Point:
     return Point(x=float(xy[0]), y=float(xy[1]), z=0.0)
 
 

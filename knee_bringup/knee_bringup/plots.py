@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -41,7 +42,7 @@ FIGURE_TITLES = {
 }
 
 
-def _band(ax: Axes, pct: np.ndarray, cyc: NormalisedCycles, label: str, **style: object) -> None:
+def _band(ax: Axes, pct: np.ndarray, cyc: NormalisedCycles, label: str, **style: Any) -> None:
     ax.plot(pct, cyc.mean, label=label, **style)
     colour = style.get('color')
     ax.fill_between(pct, cyc.mean - cyc.sd, cyc.mean + cyc.sd, color=colour, alpha=0.18,

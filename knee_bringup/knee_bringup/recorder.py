@@ -21,6 +21,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from rosbags.interfaces import (
     Connection,
@@ -36,7 +37,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 #: rosbag2 metadata version written (the version ``ros2 bag`` of Jazzy writes).
-BAG_VERSION = 9
+BAG_VERSION: Literal[9] = 9
 #: storage identifiers accepted by :class:`BagRecorder` (``ros2 bag record -s``).
 STORAGE_IDS: dict[str, StoragePlugin] = {'mcap': StoragePlugin.MCAP,
                                          'sqlite3': StoragePlugin.SQLITE3}
@@ -81,7 +82,7 @@ def cdr_stamp_ns(data: bytes | memoryview) -> int:
     raw = bytes(data[:12])
     if len(raw) < 12:
         raise RecorderError(f'CDR message of {len(raw)} bytes holds no time stamp')
-    order = 'little' if raw[1] & 1 else 'big'  # encapsulation kind: CDR_LE = 1, CDR_BE = 0
+    order: Literal['little', 'big'] = 'little' if raw[1] & 1 else 'big'  # encapsulation kind: CDR_LE = 1, CDR_BE = 0
     sec = int.from_bytes(raw[4:8], order, signed=True)
     nanosec = int.from_bytes(raw[8:12], order)
     return sec * 1_000_000_000 + nanosec
@@ -102,6 +103,8 @@ class BagRecorder:
     typestore: Typestore = field(default_factory=jazzy_typestore)
     fsync: bool = True
     timestamps: str = 'header'
+    #: written to ``metadata.yaml`` ``custom_data`` (e.g. the run's ROS domain and discovery range)
+    custom_data: Mapping[str, str] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict, init=False)
     last_ns: int = field(default=0, init=False)
     _stamped: dict[str, bool] = field(default_factory=dict, init=False, repr=False)
@@ -138,6 +141,8 @@ class BagRecorder:
         except WriterError as exc:
             raise OSError(f'{self.path}: {exc}') from None
         self._writer = writer
+        for key, value in self.custom_data.items():
+            writer.set_custom_data(str(key), str(value))
         for topic, msgtype in self.topics.items():
             self._connections[topic] = writer.add_connection(
                 topic, msgtype, typestore=self.typestore, offered_qos_profiles=[CONTRACT_QOS])

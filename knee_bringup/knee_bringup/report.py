@@ -343,7 +343,7 @@ def _write_files(analysis: RunAnalysis, comp: RunAnalysis | None, out: Path,
     plot_drift(analysis, out / files['drift_png'])
     bar.update()
     write_cycle_table(out / files['cycles_csv'], analysis.errors,
-                      {f'{col}_peak': peaks for col, peaks in analysis.load_peaks.items()})
+                      {f'{col}_peak': peaks.tolist() for col, peaks in analysis.load_peaks.items()})
     curves: dict[str, np.ndarray] = {}
     for col, cyc in analysis.normalised.items():
         curves[f'{col}_mean'] = cyc.mean

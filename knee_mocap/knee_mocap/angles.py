@@ -216,7 +216,11 @@ def compute_knee_angles(rec: Recording, method: str = 'pig',
             flex, _, _ = limb.knee_angles(side)
             hip_pt, knee_pt = limb.hjc[side], limb.kjc[side]
         else:
-            hip_pt = limb.hjc[side] if hip_src[side] == 'hjc_davis' else mk[hip_src[side]]
+            if hip_src[side] == 'hjc_davis':
+                assert limb is not None         # reconstructed whenever a side uses the Davis HJC
+                hip_pt = limb.hjc[side]
+            else:
+                hip_pt = mk[hip_src[side]]
             knee_pt = mk[p + 'KNE']
             flex = three_point_flexion(hip_pt, knee_pt, mk[p + 'ANK'], fwd, up)
         thigh = inclination(hip_pt, knee_pt, fwd, up)

@@ -192,6 +192,7 @@ def strapdown_orientation(gyr_rad_s: np.ndarray, rate_hz: float, initial: Rotati
         realign = {stop - 1 for _, stop in stationary_runs(stationary)}
     for k in range(1, n):
         if (k - 1) in realign:
+            assert acc_m_s2 is not None         # realign is only filled when acc_m_s2 is given
             s0 = max(0, k - 1 - int(0.05 * rate_hz))
             r = tilt_alignment(acc_m_s2[s0:k].mean(axis=0), heading=r)
         r = r * steps[k - 1]

@@ -32,12 +32,12 @@ import time
 from dataclasses import dataclass, field, fields
 from importlib.resources import files
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from knee_mocap.accel import (
-    AccelerometerParams, AdcParams, Adxl335Params, calibrate_log_still, params_from_mapping,
+    AccelerometerLog, AccelerometerParams, AdcParams, Adxl335Params, calibrate_log_still, params_from_mapping,
     read_accelerometer_log, sniff_accelerometer_log)
 from knee_mocap.angles import METHODS, compute_knee_angles
 from knee_mocap.errors import MarkerError, SubjectError
@@ -46,6 +46,9 @@ from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
 from knee_mocap.recording import DEFAULT_MAX_GAP_S, FORMATS, load_recording
 from knee_mocap.virtual_imu import (
     DEFAULT_IMU_CUTOFF_HZ, VirtualImuConfig, imu_knee_angles, virtual_accelerometer_log)
+
+if TYPE_CHECKING:
+    from knee_mocap.serial_input import SerialAccelerometer     # imported by the node only (pyserial)
 
 NODE_NAME = 'mocap_node'
 VICON_TOPIC = '/mocap/vicon/joint_states'
@@ -140,6 +143,8 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
             head = fh.read(4096)
         if sniff_accelerometer_log(head.decode('utf-8', errors='replace')):
             fmt = 'accel'
+    log: AccelerometerLog | None        # the accelerometer log (a file, or the virtual sensors)
+    imu: Stream | None
     if fmt == 'accel':
         log = read_accelerometer_log(path, params=accel_params)
         if imu_calibrate_still:
@@ -192,8 +197,10 @@ def _descriptor(description: str, kind: str = '', lo: float | None = None, hi: f
 
     d = ParameterDescriptor(description=description)
     if kind == 'float':
+        assert lo is not None and hi is not None        # a ranged parameter has both bounds
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
     elif kind == 'int':
+        assert lo is not None and hi is not None
         d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step or 1))]
     return d
 
@@ -204,7 +211,7 @@ def _accel_defaults() -> dict[str, tuple[Any, str]]:
     for cls in (Adxl335Params, AdcParams):
         inst = cls()
         for f in fields(cls):
-            out[f.name] = (getattr(inst, f.name), (f.metadata or {}).get('doc', f.name.replace('_', ' ')))
+            out[f.name] = (getattr(inst, f.name), f.metadata.get('doc', f.name.replace('_', ' ')))
     return out
 
 
@@ -234,7 +241,7 @@ def make_node_class() -> type:
             self._JointState, self._String, self._Clock = JointState, String, Clock
             accel_values = {name: g(f'accel.{name}').value for name in _accel_defaults()}
             self._accel_params = params_from_mapping(accel_values, source='mocap_node parameters accel.*')
-            self._serial = None
+            self._serial: SerialAccelerometer | None = None
             port = str(g('serial_port').value)
             if port:
                 self._start_serial(port)
@@ -497,6 +504,7 @@ def make_node_class() -> type:
             self.get_logger().info(f'live accelerometers on {port} (sensors {sensors}) -> {IMU_TOPIC}')
 
         def _serial_tick(self) -> None:
+            assert self._serial is not None     # the timer runs only with the serial port open
             try:
                 samples = self._serial.read_available()
             except OSError as exc:           # device unplugged: report and keep the node alive

@@ -97,7 +97,8 @@ def compile_function(fn: ca.Function, cache_dir: Path | None = None, opt_flags: 
     if cc is None:
         return CompiledFunction(fn, False, 'no C compiler found (set CC): casadi virtual machine')
     # the key covers the function, the flags, casadi and (for -march=native) the CPU
-    key = hashlib.sha256((fn.serialize() + ' '.join(opt_flags) + ca.__version__ + cpu_model()).encode()
+    version: str = ca.__version__  # type: ignore[attr-defined]  # set in casadi/__init__.py, not in its stubs
+    key = hashlib.sha256((fn.serialize() + ' '.join(opt_flags) + version + cpu_model()).encode()
                          ).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     name = fn.name()
@@ -159,8 +160,10 @@ class PlantStepper:
         self._in = np.zeros(nx + nu + nw + 1)
         self._out = np.zeros(y.numel())
         self._buf, self._trigger = self.compiled.function.buffer()
-        self._buf.set_arg(0, memoryview(self._in))
-        self._buf.set_res(0, memoryview(self._out))
+        # ``ndarray.data`` is the array's memoryview (numpy's stubs give ndarray no __buffer__ before
+        # Python 3.12); casadi's stubs list the C++ byte size, the Python binding takes the buffer only
+        self._buf.set_arg(0, self._in.data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        self._buf.set_res(0, self._out.data)  # type: ignore[call-arg]  # casadi stub: no size argument
 
     def tick(self, x: np.ndarray, u: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``substeps`` RK4 steps of ``dt``; returns copies of the new state and the outputs."""

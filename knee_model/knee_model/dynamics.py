@@ -300,8 +300,9 @@ class KneeDynamics:
         # static set-point: qdd(q, 0, u, w) = 0 solved for u
         pq = ca.SX.sym('pq', 4)
         res = ca.substitute(qdd, ca.vertcat(x, w), ca.vertcat(pq[0], 0.0, pq[1:4]))
-        self._static_solver = ca.rootfinder('static_u', 'newton', ca.Function('r', [u, pq], [res]),
-                                            {'abstol': 1e-12, 'max_iter': 100}) if self.actuated else None
+        self._static_solver: ca.Function | None = ca.rootfinder(
+            'static_u', 'newton', ca.Function('r', [u, pq], [res]),
+            {'abstol': 1e-12, 'max_iter': 100}) if self.actuated else None
 
     # ------------------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray | float, w: np.ndarray, dt: float) -> np.ndarray:
@@ -341,6 +342,7 @@ class KneeDynamics:
         if not self.actuated:
             raise ValueError('input_for_static: the passive knee has no input')
         w = np.zeros(3) if w is None else np.asarray(w, float)
+        assert self._static_solver is not None          # built by _build for an actuated knee
         guess = float(self.linkage.pose_function(q=float(q_rad))['quadriceps_length_m'])
         sol = float(self._static_solver(guess, np.r_[float(q_rad), w]))
         if not math.isfinite(sol):

@@ -146,6 +146,7 @@ def make_node_class() -> type:
                 self._lockstep_advance()
 
         def _plant_stamp_ns(self) -> int:
+            assert self._t0_ns is not None      # callers run once the plant has started
             return int(self._t0_ns) + self._periods * self._period_ns
 
         def _lockstep_advance(self) -> None:

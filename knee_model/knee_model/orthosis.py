@@ -776,7 +776,11 @@ class OrthosisDynamics:
                       0.5 * p.shank_strap_damping_n_s_m)
         v_strap = 0.5 * p.thigh_strap_stiffness_n_m * d ** 2
         rayleigh = 0.5 * p.thigh_strap_damping_n_s_m * dd ** 2
-        dl_t = dl_n = dl_t_dot = dl_n_dot = 0.0
+        # mean strap displacements and rates: 0.0, then casadi sums over the two straps
+        dl_t: Any = 0.0
+        dl_n: Any = 0.0
+        dl_t_dot: Any = 0.0
+        dl_n_dot: Any = 0.0
         loads = []
         for cuff_ref, o in zip(cuffs, (half, -half)):
             b_local = ca.mtimes(rot(-ref_a), cuff_ref - ref_o)          # strap point in tibia frame
@@ -832,12 +836,13 @@ class OrthosisDynamics:
         # casadi when the knee offers its general output function (PassiveKnee), so that
         # output_function is complete (plant stepper, MPC constraints); otherwise numerically
         # in outputs().
-        gen = getattr(getattr(self.knee, 'dynamics', None), 'output_function_general', None)
+        knee_dynamics: Any = getattr(self.knee, 'dynamics', None)       # PassiveKnee's KneeDynamics
+        gen = getattr(knee_dynamics, 'output_function_general', None)
         self._knee_in_function = gen is not None
         if gen is not None:
             f_eq, r_eq = equivalent_force_sx(loads[0][0], loads[0][1], loads[1][0], loads[1][1])
             y_knee = gen(ca.vertcat(q, qd), 0.0, w, f_eq, r_eq, xdot[1])
-            for i, name in enumerate(self.knee.dynamics.output_names):
+            for i, name in enumerate(knee_dynamics.output_names):
                 outs.setdefault(name, y_knee[i])
         self.output_names = tuple(ORTHOSIS_OUTPUT_NAMES) + tuple(k for k in outs if k not in ORTHOSIS_OUTPUT_NAMES)
         self.output_function = ca.Function('outputs', [x, u, w], [outs[k] for k in self.output_names],
@@ -929,9 +934,10 @@ class OrthosisDynamics:
             res = ca.Function('res', [unk, ca.vertcat(qs, ws)], [ca.vertcat(acc[1], acc[3], acc[5])])
             self._static_solver = ca.rootfinder('static', 'newton', res,
                                                 {'abstol': 1e-10, 'max_iter': 60, 'error_on_fail': False})
+        solver = self._static_solver
 
         def solve(q: float, guess: list[float]) -> np.ndarray | None:
-            sol = np.array(self._static_solver(guess, np.r_[q, ww])).ravel()
+            sol = np.array(solver(guess, np.r_[q, ww])).ravel()
             if not np.all(np.isfinite(sol)) or not self.u_min - 0.01 <= sol[2] <= self.u_max + 0.01:
                 return None
             x = np.array([q, 0.0, sol[0], 0.0, sol[1], 0.0])

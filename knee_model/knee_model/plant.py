@@ -115,7 +115,7 @@ class Plant:
     """Knee model (healthy) or knee + orthosis (orthosis mode) integrated at ``integration_rate_hz``
     and read out at ``publish_rate_hz`` (one :meth:`advance` per publish period)."""
 
-    def __init__(self, params: KneeParams, mode: str = 'healthy', integration_rate_hz: float = 1000.0,
+    def __init__(self, params: KneeParams | None, mode: str = 'healthy', integration_rate_hz: float = 1000.0,
                  publish_rate_hz: float = 250.0, initial_flexion_rad: float = 0.0873,
                  compile_c: bool = False, model: Any | None = None):
         if mode not in MODES:

@@ -71,9 +71,9 @@ def violation(outputs: Mapping[str, float], limits: ValidityLimits) -> str:
                 f'over ({math.degrees(limits.flexion_min_rad):.0f} .. '
                 f'{math.degrees(limits.flexion_max_rad):.0f} deg)')
     for name in LOAD_OUTPUTS:
-        value = outputs.get(name)
-        if value is not None and abs(value) > limits.max_load_n:
-            return (f'{name} {value:.0f} N above {limits.max_load_body_weights:g} body weights '
+        load = outputs.get(name)
+        if load is not None and abs(load) > limits.max_load_n:
+            return (f'{name} {load:.0f} N above {limits.max_load_body_weights:g} body weights '
                     f'({limits.max_load_n:.0f} N)')
     return ''
 

@@ -253,6 +253,7 @@ class Controller:
             self.mpc.reset()
             result = MpcResult(u=sup.last_command, ok=False, status=reason, solve_time_s=0.0)
         else:
+            assert window is not None and self._x is not None      # no reason: both are there
             result = self.mpc.solve(self._x, window, u_prev=sup.last_command)
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)
@@ -562,15 +563,15 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
         for r in rows:
             writer.writerow({k: (f'{v:.9g}' if isinstance(v, float) else v) for k, v in r.items()})
     with (out / 'events.csv').open('w', newline='') as fh:
-        writer = csv.writer(fh)
-        writer.writerow(['side', 'event', 'time_s'])
+        events_writer = csv.writer(fh)
+        events_writer.writerow(['side', 'event', 'time_s'])
         for e in sorted(events, key=lambda e: e.t):
-            writer.writerow([e.side, e.event, f'{e.t:.6f}'])
+            events_writer.writerow([e.side, e.event, f'{e.t:.6f}'])
     with (out / 'supervisor_events.csv').open('w', newline='') as fh:
-        writer = csv.writer(fh)
-        writer.writerow(['time_s', 'state', 'reason'])
+        supervisor_writer = csv.writer(fh)
+        supervisor_writer.writerow(['time_s', 'state', 'reason'])
         for e in controller.events:
-            writer.writerow([f'{e.t:.6f}', e.state.value, e.reason])
+            supervisor_writer.writerow([f'{e.t:.6f}', e.state.value, e.reason])
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return RunResult(out, summary, series['time_s'], series['knee_error_deg'])
 

@@ -160,8 +160,8 @@ def output_constraints_of(model: Any, params: ControllerParams) -> list[OutputCo
 def _output_vector(fun: ca.Function) -> ca.Function:
     """``fun`` with all its outputs stacked into one column (a Function of (x, u, w))."""
     ins = [ca.SX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
-    outs = fun(*ins)
-    outs = [outs] if not isinstance(outs, (list, tuple)) else list(outs)
+    res: Any = fun(*ins)                  # one output: an SX; several: a tuple of them
+    outs = [res] if not isinstance(res, (list, tuple)) else list(res)
     return ca.Function('y', ins, [ca.vertcat(*[ca.vec(o) for o in outs])])
 
 
@@ -198,7 +198,10 @@ class _Problem:
         self.constraints = output_constraints_of(model, params)
         self.nc = len(self.constraints)
         fun = getattr(model, 'constraint_outputs', None) or getattr(model, 'output_function', None)
-        self.h = _output_vector(fun) if self.nc else None
+        self.h: ca.Function | None = None      # all outputs stacked, when some are constrained
+        if self.nc:
+            assert fun is not None              # output_constraints_of found the outputs
+            self.h = _output_vector(fun)
         self.du_step_scaled = self.du_max * self.dt / self.u_half
         self.ns = 1 + self.nc
         # costs normalised by the tracking weight (conditioning of the QP; same minimiser)
@@ -349,7 +352,11 @@ class Mpc:
         # --- one step of the prediction model, with and without its jacobians --------------
         xs, us, ws = ca.SX.sym('x', nx), ca.SX.sym('u'), ca.SX.sym('w', nw)
         Fx = pb.F(xs, us, ws)
-        y = pb.h(xs, us, ws)[[c.index for c in pb.constraints]] if nc else ca.SX(0, 1)
+        if nc:
+            assert pb.h is not None             # set whenever there are output constraints
+            y = pb.h(xs, us, ws)[[c.index for c in pb.constraints]]
+        else:
+            y = ca.SX(0, 1)
         jac = [ca.vec(ca.jacobian(Fx, xs)), ca.jacobian(Fx, us)]
         if nc:
             jac += [ca.vec(ca.jacobian(y, xs)), ca.jacobian(y, us)]
@@ -403,6 +410,7 @@ class Mpc:
             e_k = ca.SX(1, nv)
             e_k[0, k] = pb.u_half
             if nc and k % stride == 0:
+                assert Ybar is not None         # reshaped from T whenever nc > 0
                 r = nx * nx + nx
                 Ck = ca.reshape(col[r:r + nc * nx], nc, nx)
                 Dk = col[r + nc * nx:r + nc * nx + nc]
@@ -424,15 +432,15 @@ class Mpc:
         wq[-1] += params.terminal_weight_per_rad2
         Wq = ca.DM(np.diag(wq))
         cs, wv, wdu = pb.cost_scale, params.velocity_weight_per_rad2_s2, params.input_rate_weight
-        ws = params.soft_constraint_weight
+        w_soft = params.soft_constraint_weight
         sel_s = ca.DM(np.concatenate([np.zeros(N), np.ones(pb.ns)]))
         H = 2 * cs * (ca.mtimes([Mq.T, Wq, Mq]) + wv * ca.mtimes(Mv.T, Mv)
-                      + wdu * ca.mtimes(Dt.T, Dt) + ws * ca.diag(sel_s))
+                      + wdu * ca.mtimes(Dt.T, Dt) + w_soft * ca.diag(sel_s))
         g = (2 * cs * (ca.mtimes([Mq.T, Wq, aq - qref[1:]]) + wv * ca.mtimes(Mv.T, av - qdref[1:])
-                       + wdu * ca.mtimes(Dt.T, du_bar)) + cs * ws * sel_s)
+                       + wdu * ca.mtimes(Dt.T, du_bar)) + cs * w_soft * sel_s)
         e_rom = ca.DM(1, nv)
         e_rom[0, N] = 1.0
-        rows = [Dt, Mq + ca.repmat(e_rom, N, 1), Mq - ca.repmat(e_rom, N, 1)]
+        rows: list[ca.DM | ca.SX] = [Dt, Mq + ca.repmat(e_rom, N, 1), Mq - ca.repmat(e_rom, N, 1)]
         offs = [du_bar, aq, aq]
         if nc:
             Yrows = ca.vertcat(*y_rows)      # node-major: (node, constraint)
@@ -599,14 +607,16 @@ class Mpc:
         self._T = np.zeros(traj.nnz_out(0))
         self._P = np.zeros(cond.nnz_in(0))
         self._cond_out = [np.zeros(cond.nnz_out(i)) for i in range(cond.n_out())]
+        # ``ndarray.data`` is the array's memoryview (numpy's stubs give ndarray no __buffer__ before
+        # Python 3.12); casadi's stubs list the C++ byte size, the Python binding takes the buffer only
         self._traj_buf, self._traj_run = traj.buffer()
-        self._traj_buf.set_arg(0, memoryview(self._zin))
-        self._traj_buf.set_res(0, memoryview(self._T))
+        self._traj_buf.set_arg(0, self._zin.data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        self._traj_buf.set_res(0, self._T.data)  # type: ignore[call-arg]  # casadi stub: no size argument
         self._cond_buf, self._cond_run = cond.buffer()
-        self._cond_buf.set_arg(0, memoryview(self._P))
-        self._cond_buf.set_arg(1, memoryview(self._T))
+        self._cond_buf.set_arg(0, self._P.data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        self._cond_buf.set_arg(1, self._T.data)  # type: ignore[call-arg]  # casadi stub: no size argument
         for i, arr in enumerate(self._cond_out):
-            self._cond_buf.set_res(i, memoryview(arr))
+            self._cond_buf.set_res(i, arr.data)  # type: ignore[call-arg]  # casadi stub: no size argument
         shapes = [cond.size_out(i) for i in range(cond.n_out())]
         self._cond_views = [a.reshape(sh, order='F') for a, sh in zip(self._cond_out, shapes)]
 
@@ -700,6 +710,7 @@ class IpoptMpc:
         g_dyn = ca.vec(Xv[:, 1:] - pb.F.map(N)(Xv[:, :N], U, W))
         Y = None
         if pb.nc:
+            assert pb.h is not None             # set whenever there are output constraints
             Y = pb.h.map(N)(Xv[:, :N], U, W)[[c.index for c in pb.constraints], :]
             Y = Y[:, ::params.output_constraint_stride]
         g_ineq, lo, hi = pb.inequality_rows(Xv, Us, S, Y, ups)
@@ -709,9 +720,9 @@ class IpoptMpc:
         z = ca.vertcat(ca.vec(Xv), Us, S)
         nlp = {'x': z, 'p': ca.vertcat(ca.vec(W), qref, qdref, ups),
                'f': pb.cost(Xv, Us, S, qref, qdref, ups), 'g': ca.vertcat(g_dyn, g_ineq)}
-        opts = {'ipopt': {'print_level': 0, 'sb': 'yes', 'tol': 1e-9,
-                          'warm_start_init_point': 'yes'},
-                'print_time': False, 'error_on_fail': False, 'expand': expand}
+        opts: dict[str, Any] = {'ipopt': {'print_level': 0, 'sb': 'yes', 'tol': 1e-9,
+                                          'warm_start_init_point': 'yes'},
+                                'print_time': False, 'error_on_fail': False, 'expand': expand}
         if ipopt_options:
             opts['ipopt'].update(ipopt_options)
         self._solver = ca.nlpsol('mpc_ipopt', 'ipopt', nlp, opts)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -111,8 +112,11 @@ class RecordedReference:
                                   column(thigh_acc_rad_s2, 'thigh_acc_rad_s2')])
 
     @classmethod
-    def from_knee_angles(cls, angles: object, side: str, rom: RomLimits) -> 'RecordedReference':
-        """From ``knee_mocap.angles.KneeAngles`` for ``side`` ('left'/'right')."""
+    def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits) -> 'RecordedReference':
+        """From ``knee_mocap.angles.KneeAngles`` for ``side`` ('left'/'right').
+
+        ``angles`` is duck-typed (``Any``): this package does not depend on knee_mocap.
+        """
         sides = getattr(angles, 'sides', ())
         if side not in sides:
             raise ValueError(f'reference: side {side!r} not in the recording (found '
@@ -135,7 +139,7 @@ class RecordedReference:
 
     def window(self, t: float, steps: int, dt: float) -> ReferenceWindow:
         """Preview at ``t + k*dt``, ``k = 0..steps``, holding the end values outside the record."""
-        tk = t + dt * np.arange(steps + 1)
+        tk = t + dt * np.arange(steps + 1, dtype=np.float64)
         q = np.interp(tk, self.time_s, self.flexion_rad)
         qd = np.interp(tk, self.time_s, self.flexion_rate_rad_s)
         qd[(tk < self.time_s[0]) | (tk > self.time_s[-1])] = 0.0
@@ -191,6 +195,6 @@ class LiveReference:
         """The last accepted sample held over the horizon (zero rate reference)."""
         if not self.has_sample:
             raise ValueError('reference: no valid reference sample received yet')
-        tk = t + dt * np.arange(steps + 1)
+        tk = t + dt * np.arange(steps + 1, dtype=np.float64)
         return ReferenceWindow(tk, np.full(steps + 1, self._q), np.zeros(steps + 1),
                                np.tile(self._w, (steps + 1, 1)))

@@ -389,9 +389,9 @@ def load_design_space(path: str | Path, catalogue: Mapping[str, Motor] | None = 
             raise DesignError(f"{src}: field 'constraints': unknown metric {metric!r}")
         if not isinstance(spec, Mapping) or not spec or set(spec) - {'min', 'max'}:
             raise DesignError(f"{src}: field 'constraints.{metric}' must be {{max: value}} and/or {{min: value}}")
-        lo = _number(spec['min'], f'{src}: constraints.{metric}', 'min') if 'min' in spec else None
-        hi = _number(spec['max'], f'{src}: constraints.{metric}', 'max') if 'max' in spec else None
-        cons.append(Constraint(metric, lo, hi))
+        lower = _number(spec['min'], f'{src}: constraints.{metric}', 'min') if 'min' in spec else None
+        upper = _number(spec['max'], f'{src}: constraints.{metric}', 'max') if 'max' in spec else None
+        cons.append(Constraint(metric, lower, upper))
     # sampling / optimisation
     samp = doc.get('sampling') or {}
     opt = doc.get('optimisation') or {}

@@ -26,6 +26,7 @@ import tempfile
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Callable, Iterable, Sequence
 
 from tqdm import tqdm
@@ -35,6 +36,12 @@ from knee_bringup.fitting.evaluate import EvalContext, evaluate_design
 
 MAX_POOL_RESTARTS = 3
 STORE_DIRNAME = 'evaluations'
+
+
+def _source_file(module: ModuleType) -> Path:
+    """The source file of ``module`` (a plain module: it has one)."""
+    assert module.__file__ is not None
+    return Path(module.__file__)
 
 
 def _module_files(controller: str = 'feedforward') -> list[Path]:
@@ -56,7 +63,7 @@ def _module_files(controller: str = 'feedforward') -> list[Path]:
         import knee_orthosis_ctrl.reference as c4
         import knee_orthosis_ctrl.supervisor as c5
         mods += [k4, c1, c2, c3, c4, c5]
-    return [Path(m.__file__) for m in mods]
+    return [_source_file(m) for m in mods]
 
 
 def code_version(controller: str = 'feedforward') -> str:

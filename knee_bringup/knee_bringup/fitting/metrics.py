@@ -228,7 +228,8 @@ def design_metrics(segments: Sequence[Mapping[str, np.ndarray]], drive: DriveLim
                       ('pcl_tension_change_n', 'pcl_tension_peak_n'),
                       ('tibia_translation_change_mm', 'tibia_translation_peak_mm')):
         h = None if healthy_peaks is None else healthy_peaks.get(peak)
-        out[key] = None if (h is None or out[peak] is None) else float(out[peak]) - float(h)
+        value = out[peak]
+        out[key] = None if (h is None or value is None) else float(value) - float(h)
     return out
 
 

@@ -92,7 +92,7 @@ def run_study(space: DesignSpace, ctx: EvalContext, out: str | Path, *, workers:
     write_table(ranked, space, out / TABLE_NAME, pareto_keys)
     limits = {c.metric: c.upper for c in space.constraints if c.upper is not None}
     plot_pareto(ranked, pareto_idx, winner['key'] if winner else None, out / PARETO_NAME, limits)
-    knee_model = next((r.get('knee_model') for r in ranked if r.get('knee_model')), '')
+    knee_model: str = next((r['knee_model'] for r in ranked if r.get('knee_model')), '')
     controller = CONTROLLER_LABELS[ctx.controller] if ctx.mode == 'full' else 'none (kinematic evaluation)'
     write_report(out / REPORT_NAME, space=space, subject_name=subject_name or ctx.subject.name,
                  inputs=list(inputs) or [c.name for c in ctx.cases], ranked=ranked,

@@ -53,7 +53,7 @@ def read_nexus_csv(path: Path) -> RawRecording:
             raise FormatError(path, f"section '{name}' truncated before its data (line {i + 1})")
         rate_field = rows[i + 1][0].strip() if rows[i + 1] else ''
         try:
-            rate = float(rate_field)
+            section_rate = float(rate_field)
         except ValueError:
             raise FormatError(path, f"section '{name}' line {i + 2}: rate '{rate_field[:20]}' is"
                               ' not a number', field='rate') from None
@@ -65,7 +65,7 @@ def read_nexus_csv(path: Path) -> RawRecording:
             j += 1
         if name in sections:
             raise FormatError(path, f"section '{name}' appears twice (line {i + 1})")
-        sections[name] = dict(rate=rate, labels=labels, comps=comps, units=units, data=data,
+        sections[name] = dict(rate=section_rate, labels=labels, comps=comps, units=units, data=data,
                               line=i + 1)
         i = j
     if not sections:

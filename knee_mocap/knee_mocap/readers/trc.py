@@ -52,7 +52,6 @@ def read_trc(path: Path) -> RawRecording:
         raise FormatError(path, 'duplicate marker names on line 4', field='marker names')
     width = 2 + 3 * n_markers
     rows: list[list[float]] = []
-    frames: list[int] = []
     for ln, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
