@@ -56,7 +56,7 @@ def _stamp_ns(msg: object) -> int:
 
 
 @pytest.fixture(scope='module', params=['healthy', 'orthosis'])
-def runs(request, tmp_path_factory) -> tuple[str, Path, Path, str]:
+def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str]]:
     mode = request.param
     base = tmp_path_factory.mktemp(f'graph-{mode}')
     # offline first: it builds the C plant step and MPC into the on-disk cache synchronously, so
@@ -65,17 +65,27 @@ def runs(request, tmp_path_factory) -> tuple[str, Path, Path, str]:
     simulate(mode, bundled_input(), base / 'simulate', side='left')
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    proc = subprocess.run(
+    # two graphs at once on this machine (issue 15): each must be its own island, equal to
+    # knee simulate; without isolation they took each other's messages
+    procs = [subprocess.Popen(
         [sys.executable, '-m', 'knee_bringup.launcher', '--mode', mode, '--side', 'left',
-         '--out', str(base / 'launch')],
-        env=env, cwd=base, capture_output=True, text=True, timeout=240)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, f'knee launch exited {proc.returncode}:\n{log[-4000:]}'
-    return mode, base / 'launch', base / 'simulate', log
+         '--out', str(base / name)],
+        env=env, cwd=base, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for name in ('launch', 'launch-twin')]
+    logs = [p.communicate(timeout=300)[0] for p in procs]
+    for p, log in zip(procs, logs):
+        assert p.returncode == 0, f'knee launch exited {p.returncode}:\n{log[-4000:]}'
+    domains = [json.loads((base / n / 'summary.json').read_text())['ros_network']['domain_id']
+               for n in ('launch', 'launch-twin')]
+    assert domains[0] != domains[1] and int(os.environ.get('ROS_DOMAIN_ID', '0')) not in domains
+    return mode, base / 'launch', base / 'simulate', dict(zip(('launch', 'launch-twin'), logs))
 
 
-def test_bag_holds_one_command_per_tick_and_every_state(runs) -> None:
-    mode, launch, _, log = runs
+@pytest.mark.parametrize('name', ['launch', 'launch-twin'])
+def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None:
+    """Each of the two simultaneous runs holds its own frames only (293, not 586)."""
+    mode, launch, _, logs = runs
+    launch = launch.parent / name
     store = jazzy_typestore()
     msgs: dict[str, list] = {}
     for m in read_messages(launch / 'bag'):
@@ -99,11 +109,22 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs) -> None:
     reported = np.array([float({kv.key: kv.value for kv in s.status[0].values}['command_m'])
                          for s in sorted(status, key=_stamp_ns)])
     assert np.allclose(sent, reported, rtol=0, atol=1e-9)
-    assert 'lock-step: 0 answers timed out' in log
+    assert 'lock-step: 0 answers timed out' in logs[name]
+    # the run's island, in the summary and in the bag's metadata (custom_data)
+    import yaml
+    net = json.loads((launch / 'summary.json').read_text())['ros_network']
+    meta = yaml.safe_load((launch / 'bag' / 'metadata.yaml').read_text())
+    custom = meta['rosbag2_bagfile_information']['custom_data']
+    assert custom == {'ros_domain_id': str(net['domain_id']),
+                      'ros_automatic_discovery_range': 'LOCALHOST'}
+    assert net['discovery_range'] == 'LOCALHOST' and net['domain_chosen'] == 'free'
+    assert f"ROS domain {net['domain_id']} (chosen free for this run)" in logs[name]
 
 
-def test_graph_equals_simulate(runs) -> None:
+@pytest.mark.parametrize('name', ['launch', 'launch-twin'])
+def test_graph_equals_simulate(runs, name: str) -> None:
     mode, launch, offline, _ = runs
+    launch = launch.parent / name
     g, s = _series(launch / 'timeseries.csv'), _series(offline / 'timeseries.csv')
     kg, ks = np.round(g['time_s'] * 1e3).astype(int), np.round(s['time_s'] * 1e3).astype(int)
     common, ig, is_ = np.intersect1d(kg, ks, return_indices=True)

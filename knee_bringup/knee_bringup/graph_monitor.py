@@ -1,10 +1,14 @@
-"""The launcher's eye on the ROS graph (rclpy): readiness of the nodes and the end of a run.
+"""The launcher's eye on the ROS graph (rclpy): readiness of the nodes, strangers, the end of a run.
 
-A :class:`GraphMonitor` is one small node (``knee_launch_monitor``) in the launcher's process,
-spun by a background thread.  :meth:`GraphMonitor.ready` asks the ROS graph whether each node of
-the description has created every publisher and subscription it lists (by node name), and
+A :class:`GraphMonitor` is one small node (``knee_launch_monitor``) in the launcher's process, on
+the run's domain, spun by a background thread.  :meth:`GraphMonitor.ready` asks the ROS graph
+whether each node of the description has created every publisher and subscription it lists (by
+node name); :meth:`GraphMonitor.foreign_publishers` names every publisher on the run's topics
+that is not one of the run's own nodes (node names, and the endpoint GID each of them was first
+seen with: a stranger that takes a run node's name is caught by its other GID);
 :meth:`GraphMonitor.idle_for` tells for how long every monitored topic has been silent after the
-measured stream began.  It uses wall time (never ``/clock``).
+measured stream began.  It uses wall time (never ``/clock``).  :func:`domain_is_silent` is the
+probe :func:`knee_bringup.isolation.lease_free_domain` uses.
 """
 from __future__ import annotations
 
@@ -27,15 +31,26 @@ def _message_class(msgtype: str) -> type:
     return getattr(module, name)
 
 
+#: the node name rmw reports for an endpoint whose node is not yet known.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+#: how long an endpoint may stay without a node name before it counts as a stranger, s (a run
+#: node busy loading a long recording announces its name seconds after its endpoints).
+UNNAMED_GRACE_S = 5.0
+
+
 class GraphMonitor:
     """See the module docstring; ``measurement_topic`` is the stream that times the run."""
 
     def __init__(self, measurement_topic: str,
-                 topics: Mapping[str, str] | None = None) -> None:
+                 topics: Mapping[str, str] | None = None, domain_id: int | None = None) -> None:
         self.context = Context()
-        rclpy.init(args=['--ros-args'], context=self.context,
+        rclpy.init(args=['--ros-args'], context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node('knee_launch_monitor', context=self.context)
+        #: (topic, node name) -> the publisher GID the run's own node was first seen with
+        self._own_gids: dict[tuple[str, str], bytes] = {}
+        #: publisher GID -> when it was first seen without a node name (discovery in progress)
+        self._unnamed_since: dict[bytes, float] = {}
         self.messages = 0
         self.last_wall: float | None = None
         self.last_any_wall: float | None = None
@@ -81,6 +96,35 @@ class GraphMonitor:
                     out.append(f'{spec.name} subscribes {topic}')
         return out
 
+    def foreign_publishers(self, own_nodes: Sequence[str],
+                           topics: Sequence[str]) -> list[str]:
+        """Publishers on ``topics`` that are not the run's: ``'/orthosis/screw_length_cmd: node
+        /stranger'``.  A publisher whose node name is one of ``own_nodes`` is trusted with the GID
+        it is first seen with; another GID under that name on that topic is a stranger too."""
+        out = []
+        own = set(own_nodes)
+        now = time.monotonic()
+        for topic in topics:
+            for info in self.node.get_publishers_info_by_topic(topic):
+                name = info.node_name
+                fqn = info.node_namespace.rstrip('/') + '/' + name
+                gid = bytes(info.endpoint_gid)
+                if name == UNKNOWN_NODE_NAME:
+                    # the endpoint is discovered before its node's name (ros_discovery_info):
+                    # a stranger only if it stays nameless
+                    since = self._unnamed_since.setdefault(gid, now)
+                    if now - since > UNNAMED_GRACE_S:
+                        out.append(f'{topic}: a publisher whose node never announced its name')
+                    continue
+                if name in own:
+                    first = self._own_gids.setdefault((topic, name), gid)
+                    if first == gid:
+                        continue
+                    out.append(f'{topic}: a second node {fqn} (not the run\'s own)')
+                else:
+                    out.append(f'{topic}: node {fqn}')
+        return out
+
     def ready(self, specs: Sequence[NodeSpec]) -> bool:
         """Every publisher and subscription of ``specs`` is on the graph."""
         return not self.missing(specs)
@@ -101,3 +145,28 @@ class GraphMonitor:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)
+
+
+def domain_is_silent(domain_id: int, wait_s: float = 0.6) -> bool:
+    """True if no ROS participant other than this probe is seen on ``domain_id`` within
+    ``wait_s`` (discovery within the environment's ``ROS_AUTOMATIC_DISCOVERY_RANGE``)."""
+    context = Context()
+    rclpy.init(args=['--ros-args'], context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = Node('knee_domain_probe', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        end = time.monotonic() + wait_s
+        others: list[tuple[str, str]] = []
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+            others = [n for n in node.get_node_names_and_namespaces()
+                      if n[0] != 'knee_domain_probe']
+            if others:
+                break
+        executor.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+        return not others
+    finally:
+        rclpy.try_shutdown(context=context)

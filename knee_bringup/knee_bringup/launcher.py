@@ -18,7 +18,13 @@
    death of any node end it early: every node is stopped (SIGINT, SIGTERM, SIGKILL; process
    groups, see :mod:`knee_bringup.process_group`), the recorder last so that it closes the bag,
    and the command exits non-zero (1 after a node died, 130 / 143 after SIGINT / SIGTERM).
-4. The run directory (``--out``, never overwritten) holds ``bag/`` (rosbag2; ``--bag`` puts it
+4. Isolation (:mod:`knee_bringup.isolation`): the run gets a ROS domain chosen free for it (or
+   ``--domain N``) and discovery on this machine only (or ``--network subnet``); every node and the
+   launcher's monitor join it.  The monitor checks that every publisher on the run's topics is one
+   of the run's own nodes: a stranger stops the run at once with a one-line error naming the topic
+   and the node (exit 3), and no run files are written as if the run were complete (the bag stays,
+   beside ``run_error.txt``).
+5. The run directory (``--out``, never overwritten) holds ``bag/`` (rosbag2; ``--bag`` puts it
    elsewhere), ``log/`` (ROS logs)
    and, from the bag (:func:`knee_bringup.bagutil.bag_to_run_files`), ``timeseries.csv``,
    ``events.csv`` and ``summary.json``.
@@ -57,6 +63,9 @@ from knee_bringup.graph import (
     package_dir,
     resolve,
 )
+from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
+                                    check_domain, child_environment, environment_domain,
+                                    lease_free_domain, use_monitor_profile)
 from knee_bringup.process_group import ProcessGroup
 from knee_bringup.recorder import DEFAULT_STORAGE_ID, STORAGE_IDS
 
@@ -72,6 +81,12 @@ IDLE_TIMEOUT_S = 4.0
 LOCKSTEP_IDLE_TIMEOUT_S = 1.0
 #: the mocap node's line at the end of the recording (knee_mocap/mocap_node.py)
 END_OF_RECORDING = 'end of recording'
+#: exit status of a run stopped because a node outside the run published on its topics.
+FOREIGN_PUBLISHER_EXIT = 3
+#: how often the monitor looks for strangers on the run's topics, s (detection within 1 s).
+FOREIGN_CHECK_PERIOD_S = 0.1
+#: the file a run stopped by an error leaves beside its bag (instead of summary.json).
+RUN_ERROR_FILE = 'run_error.txt'
 #: the order nodes are stopped in: the source first, the recorder last.
 STOP_ORDER = ('mocap', 'controller', 'model', 'visualizer', 'recorder')
 
@@ -111,6 +126,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='fast mode: pace the replay at HZ frames/s (default 0: unlimited)')
     parser.add_argument('--ready-timeout', type=float, default=60.0, metavar='S',
                         help='give up when the nodes are not up after S seconds (default 60)')
+    parser.add_argument('--repeat', type=int, default=1, metavar='N',
+                        help='replay the recording N times back to back (a long session from a '
+                             'short recording; default 1)')
+    parser.add_argument('--domain', type=int, default=None, metavar='N',
+                        help='ROS domain of the run (default: one chosen free for the run, never '
+                             'that of your environment, so that no other graph hears it)')
+    parser.add_argument('--network', choices=tuple(NETWORKS), default=DEFAULT_NETWORK,
+                        help='discovery range: localhost (default: only this machine) or subnet '
+                             '(RViz or hardware on another machine)')
     parser.add_argument('--idle-timeout', type=float, default=None, metavar='S',
                         help='the run is over when the stream is silent for S seconds '
                              f'(default {IDLE_TIMEOUT_S:g}; lock-step fast mode '
@@ -134,6 +158,9 @@ class LaunchPlan:
     bag: Path | None = None
     #: the subject file (``--subject``), if any.
     subject: Path | None = None
+    #: ``--domain`` (None: a domain chosen free for the run) and ``--network``.
+    domain: int | None = None
+    network: str = DEFAULT_NETWORK
 
     @property
     def model_params_file(self) -> Path:
@@ -198,20 +225,30 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
     # mocap waits for the graph's subscribers of its Vicon stream + the launcher's monitor's
     # (the monitor listens to the measured stream: Vicon unless --measurement imu)
     waiting = measurement_subscribers(graph) + (1 if args.measurement == 'vicon' else 0)
+    domain = getattr(args, 'domain', None)
+    if domain is not None:
+        check_domain(domain)
+    network = getattr(args, 'network', DEFAULT_NETWORK)
+    if network not in NETWORKS:
+        raise ValueError(f"--network {network!r}: one of {', '.join(NETWORKS)}")
+    repeat = int(getattr(args, 'repeat', 1))
+    if repeat < 1:
+        raise ValueError(f'--repeat {repeat}: must be >= 1')
     if args.fast_rate_hz < 0:
         raise ValueError(f'--fast-rate-hz {args.fast_rate_hz:g}: must be >= 0')
     # the controller previews the replayed recording (as knee simulate) when it follows Vicon
     reference_file = str(input_path) if args.measurement == 'vicon' else ''
     values = {'input': str(input_path), 'fast': not args.realtime,
               'lockstep': not args.realtime, 'reference_file': reference_file,
-              'fast_rate_hz': float(args.fast_rate_hz),
+              'fast_rate_hz': float(args.fast_rate_hz), 'repeat': repeat,
               'wait_for_subscribers': waiting,
               'bag_path': str(bag), 'bag_format': args.bag_format,
               'side': args.side, 'mode': args.mode, 'measurement': args.measurement}
     specs = tuple(resolve(graph, values))
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,
-                      args.params.absolute() if args.params else None, specs, bag, subject)
+                      args.params.absolute() if args.params else None, specs, bag, subject,
+                      domain, network)
 
 
 def write_model_params(plan: LaunchPlan) -> Path | None:
@@ -262,14 +299,33 @@ class _Stop:
         self.event.set()
 
 
+def choose_network(plan: LaunchPlan) -> tuple[RunNetwork, DomainLease | None]:
+    """The run's :class:`RunNetwork`: ``--domain`` as given, else a domain leased free for the
+    run (never the environment's own, see :mod:`knee_bringup.isolation`); the lease, if any, is
+    held until the caller releases it."""
+    if plan.domain is not None:
+        return RunNetwork(plan.domain, plan.network, '--domain'), None
+    # the probe must look where the run will look: the run's discovery range
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = NETWORKS[plan.network]
+    use_monitor_profile()
+    from knee_bringup.graph_monitor import domain_is_silent    # rclpy only once input is checked
+    lease = lease_free_domain(domain_is_silent, exclude={environment_domain()})
+    return RunNetwork(lease.domain_id, plan.network, 'free'), lease
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the graph; 0 after a complete run, non-zero when stopped or a node died."""
     plan = make_plan(args)
     plan.out_dir.mkdir(parents=True)
-    status = run_graph(plan, commands(plan, write_model_params(plan)),
-                       ready_timeout_s=args.ready_timeout,
-                       idle_timeout_s=args.idle_timeout)
-    return _write_run_files(plan, status)
+    network, lease = choose_network(plan)
+    try:
+        status = run_graph(plan, commands(plan, write_model_params(plan)),
+                           ready_timeout_s=args.ready_timeout,
+                           idle_timeout_s=args.idle_timeout, network=network)
+        return _write_run_files(plan, status, network)
+    finally:
+        if lease is not None:
+            lease.release()
 
 
 def monitored_topics(measurement: str) -> tuple[str, ...]:
@@ -288,22 +344,32 @@ SETTLE_S = 1.0
 
 def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: float = 60.0,
               idle_timeout_s: float = IDLE_TIMEOUT_S, group: ProcessGroup | None = None,
-              settle_s: float = SETTLE_S) -> int:
+              settle_s: float = SETTLE_S, network: RunNetwork | None = None) -> int:
     """Start ``argvs`` (keyed like ``plan.specs``), supervise them, stop them; the exit status.
 
+    ``network``: the run's domain and discovery range (None: the environment's, as they are).
     Must run in the main thread (it handles SIGINT and SIGTERM while the graph runs).
     """
-    env = dict(os.environ, ROS_LOG_DIR=str(plan.out_dir / 'log'))
+    env = child_environment(dict(os.environ, ROS_LOG_DIR=str(plan.out_dir / 'log')))
+    if network is not None:
+        env.update(network.env())
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = network.discovery_range   # the monitor's
+        use_monitor_profile()
     group = group or ProcessGroup()
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     from knee_bringup.graph_monitor import GraphMonitor  # rclpy only once the input is checked
     monitor = GraphMonitor(MEASUREMENT_TOPIC[plan.measurement],
-                           {t: CONTRACT_TOPICS[t] for t in monitored_topics(plan.measurement)})
+                           {t: CONTRACT_TOPICS[t] for t in monitored_topics(plan.measurement)},
+                           domain_id=None if network is None else network.domain_id)
+    own = [s.name for s in plan.specs] + ['knee_launch_monitor']
+    guard = _StrangerGuard(monitor, own, tuple(CONTRACT_TOPICS))
     codes: dict[str, int] = {}
     lockstep = any(s.key == 'mocap' and s.parameters.get('lockstep') is True for s in plan.specs)
     try:
         group.log(f'[launch] {plan.mode} mode, input {plan.input}, run directory {plan.out_dir}')
+        if network is not None:
+            group.log(f'[launch] {network.describe()}')
         first = [s for s in plan.specs if s.key != 'mocap']
         for spec in first:
             group.start(spec.key, argvs[spec.key], env=env, cwd=plan.out_dir,
@@ -314,12 +380,12 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
                 f"{s.name} has not logged '{s.ready_log}'" for s in first
                 if s.ready_log and not group.children[s.key].has_said(s.ready_log)]
 
-        status = _wait(group, stop, lambda: not not_ready(), ready_timeout_s, 'nodes up')
+        status = _wait(group, stop, lambda: not not_ready(), ready_timeout_s, 'nodes up', guard)
         if status == 1 and not group.unexpected_exits():
             group.log('[launch] not ready: ' + '; '.join(not_ready()))
         if status == 0:
             settled = time.monotonic() + settle_s
-            status = _wait(group, stop, lambda: time.monotonic() >= settled, None, 'settle')
+            status = _wait(group, stop, lambda: time.monotonic() >= settled, None, 'settle', guard)
         if status == 0:
             group.log('[launch] ' + ', '.join(s.key for s in first)
                       + ' are up; starting the replay (mocap)')
@@ -327,10 +393,10 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
                         watch=[END_OF_RECORDING])
             status = _wait(group, stop, lambda: monitor.messages > 0 or _finished(
                 group, monitor, idle_timeout_s, lockstep), ready_timeout_s,
-                'the first measured message')
+                'the first measured message', guard)
             if status == 0:
                 status = _wait(group, stop, lambda: _finished(group, monitor, idle_timeout_s,
-                                                              lockstep), None, 'run')
+                                                              lockstep), None, 'run', guard)
             if status == 0:
                 group.log(f'[launch] replay finished ({monitor.messages} measured messages)')
     finally:
@@ -358,11 +424,35 @@ def _finished(group: ProcessGroup, monitor: object, idle_timeout_s: float,
     return idle >= max(idle_timeout_s, LOCKSTEP_TIMEOUT_S + 1.0)
 
 
+class _StrangerGuard:
+    """Looks for publishers on the run's topics that are not the run's own nodes, every
+    :data:`FOREIGN_CHECK_PERIOD_S`; :attr:`error` holds the first one found."""
+
+    def __init__(self, monitor: object, own: Sequence[str], topics: Sequence[str]) -> None:
+        self.monitor, self.own, self.topics = monitor, list(own), list(topics)
+        self.error = ''
+        self._next = 0.0
+
+    def __call__(self) -> str:
+        now = time.monotonic()
+        if not self.error and now >= self._next:
+            self._next = now + FOREIGN_CHECK_PERIOD_S
+            found = self.monitor.foreign_publishers(self.own, self.topics)  # type: ignore[attr-defined]
+            if found:
+                self.error = (f'foreign publisher on {found[0]}: not a node of this run; '
+                              'stopping (another graph or a stranger on the run\'s domain)')
+        return self.error
+
+
 def _wait(group: ProcessGroup, stop: _Stop, done: object, timeout_s: float | None,
-          what: str) -> int:
-    """Wait until ``done()``; the exit status if something else happens first."""
+          what: str, guard: _StrangerGuard | None = None) -> int:
+    """Wait until ``done()``; the exit status if something else happens first (a signal, a node
+    that died, the timeout, a stranger on the run's topics)."""
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     while True:
+        if guard is not None and guard():
+            group.log(f'[launch] error: {guard.error}')
+            return FOREIGN_PUBLISHER_EXIT
         if stop.signal is not None:
             name = signal.Signals(stop.signal).name
             group.log(f'[launch] {name}: shutting the graph down')
@@ -382,9 +472,17 @@ def _wait(group: ProcessGroup, stop: _Stop, done: object, timeout_s: float | Non
         stop.event.wait(0.1)
 
 
-def _write_run_files(plan: LaunchPlan, status: int) -> int:
-    """The run directory's files from the bag; the final exit status."""
+def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None = None) -> int:
+    """The run directory's files from the bag; the final exit status.  A run stopped by a
+    stranger (:data:`FOREIGN_PUBLISHER_EXIT`) gets no run files: its bag may hold another graph's
+    messages, so nothing is written as if it were complete (``run_error.txt`` says why)."""
     from knee_bringup.bagutil import BagError, bag_to_run_files, check_bag
+    if status == FOREIGN_PUBLISHER_EXIT:
+        (plan.out_dir / RUN_ERROR_FILE).write_text(
+            'stopped: a node outside this run published on its topics; see the [launch] error '
+            'line of the log. No summary.json or timeseries.csv is written.\n', encoding='utf-8')
+        print(f'[launch] no run files written (see {plan.out_dir / RUN_ERROR_FILE})', flush=True)
+        return status
     if not plan.bag_dir.exists():
         print(f'[launch] no bag was written ({plan.bag_dir})', flush=True)
         return status or 1
@@ -396,12 +494,17 @@ def _write_run_files(plan: LaunchPlan, status: int) -> int:
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1
+    extra: dict[str, object] = {}
     if plan.subject is not None:
         from knee_model.subject import load_subject
-        summary['subject'] = {'name': load_subject(plan.subject).name, 'file': str(plan.subject)}
+        extra['subject'] = {'name': load_subject(plan.subject).name, 'file': str(plan.subject)}
+    if network is not None:
+        extra['ros_network'] = network.as_dict()
+    if extra:
+        summary.update(extra)
         path = plan.out_dir / 'summary.json'
         data = json.loads(path.read_text(encoding='utf-8'))
-        data['subject'] = summary['subject']
+        data.update(extra)
         path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     print(f'[launch] wrote {plan.out_dir}/summary.json, timeseries.csv, events.csv', flush=True)
     shown = ('duration_s', 'cycles', 'knee_rmse_deg', 'knee_max_abs_error_deg', 'commands_total')

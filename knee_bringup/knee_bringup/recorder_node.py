@@ -26,6 +26,7 @@ On SIGINT / SIGTERM the node takes what is still queued for it, then closes the 
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import signal
 import sys
 import time
@@ -104,9 +105,14 @@ class RecorderNode(Node):
             if name not in CONTRACT_TOPICS:
                 raise RecorderError(f'parameter topics: {name!r} is not a contract topic')
             topics[name] = CONTRACT_TOPICS[name]
+        # where the recorded graph lived (issue 15): its domain and discovery range
+        network = {'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', '0') or '0',
+                   'ros_automatic_discovery_range': os.environ.get(
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET') or 'SUBNET'}
         self.recorder = BagRecorder(Path(bag_path).absolute(), topics,
                                     storage_id=str(self.get_parameter('storage_id').value),
-                                    timestamps=str(self.get_parameter('timestamps').value))
+                                    timestamps=str(self.get_parameter('timestamps').value),
+                                    custom_data=network)
         self.recorder.open()
         self._early: list[tuple[str, bytes]] = []
 

@@ -15,6 +15,7 @@ replay (exit 0, as ``ros2 bag play``).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -68,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='start only when every topic has N subscribers')
     parser.add_argument('--wait-timeout', type=_positive, default=10.0, metavar='S',
                         help='give up waiting for subscribers after S seconds (default 10)')
+    parser.add_argument('--domain', type=int, default=None, metavar='N',
+                        help='ROS domain to publish on (default: the environment\'s ROS_DOMAIN_ID, '
+                             'or 0, where a plain `ros2 bag play` publishes)')
     parser.add_argument('--info', action='store_true',
                         help='print what the bag holds and whether it is complete; no replay')
 
@@ -129,8 +133,15 @@ def run(args: argparse.Namespace) -> int:
     def on_term(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
+    from knee_bringup.isolation import check_domain, environment_domain
+    domain = environment_domain() if args.domain is None else check_domain(args.domain)
+    where = ('the environment\'s ROS_DOMAIN_ID' if args.domain is None and 'ROS_DOMAIN_ID' in
+             os.environ else 'the default, as ros2 bag play' if args.domain is None else '--domain')
+    print(f'knee replay: publishing on ROS domain {domain} ({where}), discovery '
+          f"{os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET (the ROS default)')}",
+          file=sys.stderr, flush=True)
     previous = signal.signal(signal.SIGTERM, on_term)
-    rclpy.init(args=['--ros-args'], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=['--ros-args'], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     node = Node('knee_replay')
     try:
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
