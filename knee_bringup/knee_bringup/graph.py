@@ -113,6 +113,10 @@ class NodeSpec:
     ready_log: str | None = None
     #: the (bool) launch argument that switches an optional node on; None: always started.
     condition: str | None = None
+    #: CPU niceness increment ``knee launch`` starts the node with: the control loop (controller)
+    #: keeps the default priority, the recorder and the visualizer run below it, so that on a
+    #: machine with few cores logging never delays a control step (issue 12).
+    nice: int = 0
 
 
 def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) -> list[NodeSpec]:
@@ -144,6 +148,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
         optional.append(NodeSpec(
             key='visualizer', package='knee_bringup', executable='visualizer_node',
             name='visualizer_node', parameters={'use_sim_time': True}, condition='markers',
+            nice=10,
             publishes=(MARKER_TOPIC,), subscribes=(KNEE_STATE_TOPIC,)))
     return optional + [
         NodeSpec(
@@ -152,7 +157,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             param_files=(('knee_bringup', 'config/recorder.yaml'),),
             parameters={'use_sim_time': True, 'bag_path': Arg('bag_path'),
                         'storage_id': Arg('bag_format')},
-            subscribes=recorded),
+            subscribes=recorded, nice=10),
         NodeSpec(
             key='model', package='knee_model', executable='model_node', name='model_node',
             param_files=MODEL_PARAM_FILES[mode],
@@ -168,7 +173,8 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             name='controller_node',
             param_files=(('knee_orthosis_ctrl', 'config/controller.yaml'),),
             parameters={'use_sim_time': True, 'mode': mode, 'side': Arg('side'),
-                        'lockstep': Arg('lockstep'), 'reference_file': Arg('reference_file')},
+                        'lockstep': Arg('lockstep'), 'reference_file': Arg('reference_file'),
+                        'reference_repeat': Arg('repeat')},
             remappings=controller_remap,
             # knee_orthosis_ctrl/controller_node.py logs this once the MPC is built; before it,
             # the controller drops the measurements it gets
@@ -185,7 +191,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             parameters={'use_sim_time': False, 'input_file': Arg('input'), 'fast': Arg('fast'),
                         'fast_rate_hz': Arg('fast_rate_hz'), 'publish_clock': True,
                         'qos_depth': 1000, 'lockstep': Arg('lockstep'),
-                        'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S,
+                        'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S, 'repeat': Arg('repeat'),
                         'wait_for_subscribers': Arg('wait_for_subscribers')},
             publishes=('/mocap/vicon/joint_states', '/mocap/imu/joint_states', '/mocap/events',
                        '/clock'),
@@ -212,6 +218,8 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
     'reference_file': ('str', '', 'recording the controller previews over its horizon, as knee '
                        'simulate does (normally the input; empty: follow the live stream)'),
     'fast_rate_hz': ('float', '0.0', 'fast-mode pacing of the replay, frames/s (0: unlimited)'),
+    'repeat': ('int', '1', 'passes over the recording, back to back (a long session from a short '
+               'recording)'),
     'bag_path': ('str', 'knee_bag', 'rosbag2 output directory (must not exist)'),
     'bag_format': ('str', 'mcap', 'rosbag2 storage: mcap | sqlite3'),
     'measurement': ('str', 'vicon', 'stream the controller follows: vicon | imu'),

@@ -73,3 +73,25 @@ def test_network_values_and_errors() -> None:
     assert environment_domain({}) == 0 and environment_domain({'ROS_DOMAIN_ID': '12'}) == 12
     with pytest.raises(ValueError, match='ROS_DOMAIN_ID'):
         environment_domain({'ROS_DOMAIN_ID': 'x'})
+
+
+def test_launch_options_repeat_domain_and_network_reach_the_nodes(tmp_path: Path) -> None:
+    """``--repeat N`` reaches the replay (repeat) and the controller's preview
+    (reference_repeat); ``--domain`` / ``--network`` are checked before anything starts."""
+    import argparse
+
+    from knee_bringup.launcher import add_arguments, commands, make_plan
+
+    def args(argv: list[str]) -> argparse.Namespace:
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        return parser.parse_args(argv)
+    plan = make_plan(args(['--repeat', '3', '--domain', '42', '--network', 'subnet', '--out',
+                           str(tmp_path / 'r')]))
+    assert (plan.domain, plan.network) == (42, 'subnet')
+    argv = commands(plan)
+    assert 'repeat:=3' in argv['mocap'] and 'reference_repeat:=3' in argv['controller']
+    with pytest.raises(ValueError, match='--repeat'):
+        make_plan(args(['--repeat', '0', '--out', str(tmp_path / 'a')]))
+    with pytest.raises(ValueError, match='--domain'):
+        make_plan(args(['--domain', '500', '--out', str(tmp_path / 'b')]))

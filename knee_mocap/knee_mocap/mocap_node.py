@@ -19,7 +19,8 @@ match the Vicon stream and every other publisher (IMU, events, ``/clock``) has o
 Messages are stamped with the recording time (plus one recording duration per completed loop), the
 same time that ``/clock`` carries, so subscribers with ``use_sim_time`` see a consistent clock.
 Frames inside over-long marker gaps are not published.  After the recording ends the node keeps
-running (idle) until SIGINT, unless ``loop`` is set.
+running (idle) until SIGINT, unless ``loop`` is set (replay again and again) or ``repeat`` is
+above 1 (that many passes, back to back, for a long session from a short recording).
 
 Thin shell: the computation is in :mod:`knee_mocap.recording`, :mod:`knee_mocap.angles`,
 :mod:`knee_mocap.virtual_imu`, :mod:`knee_mocap.accel`, :mod:`knee_mocap.serial_input`; the pure
@@ -258,6 +259,7 @@ def make_node_class() -> type:
             self._fast = bool(g('fast').value)
             self._rate_factor = float(g('rate_factor').value)
             self._loop = bool(g('loop').value)
+            self._passes = int(g('repeat').value)
             self._wait_n = int(g('wait_for_subscribers').value)
             self._publish_clock = self._fast or bool(g('publish_clock').value)
             fast_rate = float(g('fast_rate_hz').value)
@@ -292,7 +294,8 @@ def make_node_class() -> type:
             self.get_logger().info(
                 f'replaying {s.source} ({s.time_s.size} frames, {s.rate_hz:g} Hz, '
                 f'{"fast" if self._fast else f"real time x {self._rate_factor:g}"}'
-                f'{", loop" if self._loop else ""}); vicon={s.vicon is not None} imu={s.imu is not None} '
+                f'{", loop" if self._loop else f", {self._passes} passes" if self._passes > 1 else ""}); '
+                f'vicon={s.vicon is not None} imu={s.imu is not None} '
                 f'events={len(s.events)}')
             for note in s.notes:
                 self.get_logger().warn(note)
@@ -321,6 +324,8 @@ def make_node_class() -> type:
             p('fast', False, _descriptor('replay as fast as possible (or fast_rate_hz), publishing /clock'))
             p('fast_rate_hz', 0.0, _descriptor('fast-mode pacing, frames/s (0 = unlimited)', 'float', 0.0, 1e6))
             p('loop', False, _descriptor('restart at the end (time keeps increasing)'))
+            p('repeat', 1, _descriptor('passes over the recording, back to back (time keeps '
+                                       'increasing; loop overrides)', 'int', 1, 1000000))
             p('wait_for_subscribers', 0, _descriptor(
                 f'start only when this many subscribers match {VICON_TOPIC}', 'int', 0, 1000))
             p('publish_clock', False, _descriptor('publish /clock in real-time replay too'))
@@ -385,12 +390,16 @@ def make_node_class() -> type:
                     self.frames_published += 1
 
         def _end_of_recording(self) -> bool:
-            """Handle the end; True if replay continues (loop)."""
-            if self._loop:
+            """Handle the end; True if replay continues (loop, or passes left).  The next pass
+            starts one recording duration after this one did (its frames keep the schedule: a
+            real-time replay goes on at the recording's rate, a paced one at its pace)."""
+            if self._loop or self._loops + 1 < self._passes:
+                s = self._streams
                 self._loops += 1
+                self._wall0 += (s.time_s.size * self._pace_s if self._lockstep
+                                else s.duration_s / self._rate_factor)
                 self._frame = 0
                 self._event = 0
-                self._wall0 = time.monotonic()
                 return True
             if not self._finished:
                 self._finished = True
@@ -476,8 +485,13 @@ def make_node_class() -> type:
                 return
             target = (time.monotonic() - self._wall0) * self._rate_factor
             while True:
-                if self._frame >= n and not self._end_of_recording():
-                    return
+                if self._frame >= n:
+                    if not self._end_of_recording():
+                        return
+                    # the next pass is on its own schedule (a target of the old one would send
+                    # the whole pass at once)
+                    target = (time.monotonic() - self._wall0) * self._rate_factor
+                    continue
                 if s.time_s[self._frame] > target:
                     return
                 self._publish_frame(self._frame)

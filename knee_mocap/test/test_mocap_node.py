@@ -206,6 +206,36 @@ def test_realtime_loop_keeps_time_increasing(ros, streams, tmp_path) -> None:
     assert len(col.msgs[CLOCK_TOPIC]) >= n
 
 
+def test_realtime_repeat_keeps_the_recording_rate_pass_after_pass(ros, streams, tmp_path) -> None:
+    """``repeat:=3`` in real time: 3 passes back to back at the recording's rate (x4 here), each
+    on its own schedule -- not the next passes in one burst (issue 12: a real-time loop sent every
+    pass after the first at once), then the end of the recording."""
+    col = Collector(ros, 'test_mocap_repeat')
+    arrivals: list[float] = []
+    col.node.create_subscription(JointState, VICON_TOPIC, lambda m: arrivals.append(time.monotonic()),
+                                 QOS)
+    proc = start_node(tmp_path, 'repeat:=3', 'rate_factor:=4.0', 'wait_for_subscribers:=1',
+                      'qos_depth:=2000', 'imu_source:=none', params_file=CONFIG)
+    n = streams.time_s.size
+    try:
+        ok = col.spin_until(lambda: len(col.msgs[VICON_TOPIC]) >= 3 * n, timeout_s=60.0)
+        col.spin_until(lambda: False, timeout_s=1.0)            # nothing more comes
+    finally:
+        out = stop_node(proc)
+        col.close()
+    assert ok, out
+    assert len(col.msgs[VICON_TOPIC]) == 3 * n
+    t = np.array([stamp_s(m) for m in col.msgs[VICON_TOPIC]])
+    assert np.all(np.diff(t) > 0)
+    assert t[2 * n] == pytest.approx(2 * streams.duration_s, abs=1e-9)
+    # three passes at 4x real time take 3 x 2.93 s / 4 = 2.2 s of wall time, evenly
+    span = arrivals[-1] - arrivals[0]
+    assert span == pytest.approx(3 * streams.duration_s / 4.0, rel=0.15), span
+    third = (arrivals[2 * n] - arrivals[n], arrivals[-1] - arrivals[2 * n])
+    assert third[1] == pytest.approx(third[0], rel=0.2), third
+    assert f'end of recording: {3 * n} frames published' in out
+
+
 def test_accelerometer_log_input_publishes_imu_only(ros, tmp_path) -> None:
     rec = load_recording(SAMPLE)
     log = virtual_accelerometer_log(rec, sides=('right',), seed=5)

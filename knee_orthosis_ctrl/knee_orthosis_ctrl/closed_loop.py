@@ -189,6 +189,24 @@ class Controller:
         self._state_t: float | None = None
         self._x: np.ndarray | None = None
 
+    def warm_up(self, steps: int = 30) -> None:
+        """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
+        the compiled code, the QP solver and their buffers are paged in and allocated before the
+        first real step, so a real-time node does not miss its first deadlines (issue 12).  The
+        supervisor is not touched."""
+        from knee_orthosis_ctrl.reference import ReferenceWindow
+        p = self.params
+        q = float(self.rom.clamp(p.safe_flexion_rad))
+        x = np.asarray(self.model.initial_state(q), float)
+        n = p.horizon_steps + 1
+        pb = self.mpc.problem
+        window = ReferenceWindow(np.arange(n, dtype=np.float64) * p.dt_s, np.full(n, q), np.zeros(n),
+                                 np.zeros((n, pb.nw)))
+        u = float(self.supervisor.last_command)
+        for _ in range(steps):
+            u = self.mpc.solve(x, window, u_prev=u).u
+        self.mpc.reset()
+
     def restart(self, u0: float | None = None, t0: float = 0.0) -> None:
         """Forget all inputs and the warm start; the supervisor starts again at ``u0``."""
         self.live = LiveReference(self.rom)

@@ -24,6 +24,7 @@ compilation, cached on disk) is built in a background thread, so the node is up 
 """
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -121,6 +122,11 @@ class ControllerNode(Node):
                         "simulate does (a replay of a known file); '' = the live mocap stream, "
                         'held over the horizon',
             type=ParameterType.PARAMETER_STRING))
+        self.declare_parameter('reference_repeat', 1, ParameterDescriptor(
+            description='the reference_file recording is replayed this many times back to back '
+                        '(the preview wraps around it, as the mocap node repeat)',
+            type=ParameterType.PARAMETER_INTEGER,
+            integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
         values = {n: self.get_parameter(n).value for n in defaults}
         self.params: ControllerParams = params_from_mapping(values, source='controller_node')
         p = self.params
@@ -176,7 +182,9 @@ class ControllerNode(Node):
         if self.side not in angles.sides:
             raise ValueError(f'{path}: side {self.side!r} not in the recording')
         rom = RomLimits(self.params.rom_min_rad, self.params.rom_max_rad)
-        return RecordedReference.from_knee_angles(angles, self.side, rom)
+        reference = RecordedReference.from_knee_angles(angles, self.side, rom)
+        reference.repeat = int(self.get_parameter('reference_repeat').value)
+        return reference
 
     def _build(self, model_file: str | None, compile_c: bool,
                reference_file: str | None = None) -> None:
@@ -187,6 +195,12 @@ class ControllerNode(Node):
                                     t0=self._now(), enforce_timeout=not self.lockstep,
                                     compile=compile_c)
             controller.supervisor.on_event = self._on_supervisor_event
+            controller.warm_up()
+            # a real-time loop in Python: everything built so far (the recording's preview, the
+            # compiled functions) is moved out of the garbage collector's sight, so that a full
+            # collection does not scan it in the middle of a control step (issue 12)
+            gc.collect()
+            gc.freeze()
         except (ValueError, OSError, RuntimeError) as exc:
             self.get_logger().error(f'controller not built: {str(exc).splitlines()[0]}; '
                                     'publishing nothing')

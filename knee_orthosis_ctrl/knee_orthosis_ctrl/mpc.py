@@ -582,16 +582,20 @@ class Mpc:
             X = (a + M @ dv).reshape(N + 1, pb.nx).T
             Av = A @ dv
             problem = self._check(v, Av, lba, uba, X, x0, ups)
-        elapsed = time.perf_counter() - t_start
-        if problem is None and self.enforce_timeout and elapsed > self.params.solve_timeout_s:
-            problem = (f'timeout ({elapsed * 1e3:.2f} ms > '
-                       f'{self.params.solve_timeout_s * 1e3:.2f} ms)')
         if problem is not None:
             self.reset()
             return self._fail(f'{problem} [{status}]', t_start, u_prev)
+        # a correct solution: the warm start of the next step, even if it came too late to be
+        # used now (a late step is not a failed one: starting the next cold would make it slower
+        # and the next late too, a cascade seen on the real-time graph)
         self._v = v
         self._lam_x = sol['lam_x']
         self._lam_a = sol['lam_a']
+        elapsed = time.perf_counter() - t_start
+        if self.enforce_timeout and elapsed > self.params.solve_timeout_s:
+            return self._fail(f'timeout ({elapsed * 1e3:.2f} ms > '
+                              f'{self.params.solve_timeout_s * 1e3:.2f} ms) [{status}]', t_start,
+                              u_prev)
         u_plan = np.clip(pb.unscale_u(v[:N]), pb.u_min, pb.u_max)
         u = float(u_plan[0])
         self._u_last = u

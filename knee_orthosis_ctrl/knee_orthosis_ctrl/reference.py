@@ -107,6 +107,10 @@ class RecordedReference:
         self.raw_flexion_rad = column(flexion_rad, 'flexion_rad')
         self.flexion_rad = rom.clamp(self.raw_flexion_rad)
         self.flexion_rate_rad_s = np.gradient(self.flexion_rad, t)
+        #: passes of the recording back to back (a repeated replay): the preview wraps around
+        #: one period = first to one sample after the last sample (the mocap node's loop period)
+        self.repeat = 1
+        self.period_s = float(t[-1] - t[0] + np.median(np.diff(t)))
         self.w = np.column_stack([column(thigh_angle_rad, 'thigh_angle_rad'),
                                   column(thigh_rate_rad_s, 'thigh_rate_rad_s'),
                                   column(thigh_acc_rad_s2, 'thigh_acc_rad_s2')])
@@ -140,10 +144,15 @@ class RecordedReference:
     def window(self, t: float, steps: int, dt: float) -> ReferenceWindow:
         """Preview at ``t + k*dt``, ``k = 0..steps``, holding the end values outside the record."""
         tk = t + dt * np.arange(steps + 1, dtype=np.float64)
-        q = np.interp(tk, self.time_s, self.flexion_rad)
-        qd = np.interp(tk, self.time_s, self.flexion_rate_rad_s)
-        qd[(tk < self.time_s[0]) | (tk > self.time_s[-1])] = 0.0
-        w = np.column_stack([np.interp(tk, self.time_s, self.w[:, i]) for i in range(NW)])
+        tq = tk
+        if self.repeat > 1:                 # pass k of a repeated replay: the same recording
+            t0 = self.time_s[0]
+            inside = (tk >= t0) & (tk < t0 + self.repeat * self.period_s)
+            tq = np.where(inside, t0 + np.mod(tk - t0, self.period_s), tk)
+        q = np.interp(tq, self.time_s, self.flexion_rad)
+        qd = np.interp(tq, self.time_s, self.flexion_rate_rad_s)
+        qd[(tq < self.time_s[0]) | (tq > self.time_s[-1])] = 0.0
+        w = np.column_stack([np.interp(tq, self.time_s, self.w[:, i]) for i in range(NW)])
         return ReferenceWindow(tk, q, qd, w)
 
 

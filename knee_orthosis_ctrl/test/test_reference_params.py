@@ -132,3 +132,21 @@ def test_partial_override_file_and_errors_name_the_field(tmp_path: Path) -> None
         load_controller_params(tmp_path / 'missing.yaml')
     with pytest.raises(ValueError, match='orthosis_rom_min_rad'):
         load_controller_params().replace(orthosis_rom_min_rad=1.6, orthosis_rom_max_rad=1.5)
+
+
+def test_a_repeated_recording_previews_the_next_pass() -> None:
+    """``repeat`` passes back to back (the mocap node's ``repeat``): the preview at t + k dt of
+    pass 2 is the recording's at the same place, and holds after the last pass."""
+    t = np.arange(0.0, 2.0, 0.01)
+    q = 0.5 + 0.3 * np.sin(2 * np.pi * t / 2.0)
+    ref = RecordedReference(t, q, RomLimits(-1.0, 2.0))
+    ref.repeat = 3
+    assert ref.period_s == pytest.approx(2.0)
+    w1 = ref.window(0.3, 20, 0.01)
+    w2 = ref.window(0.3 + 2.0, 20, 0.01)
+    assert w2.flexion_rad == pytest.approx(w1.flexion_rad, abs=1e-12)
+    assert w2.t_s == pytest.approx(w1.t_s + 2.0)            # the window's own times
+    across = ref.window(1.95, 20, 0.01)                     # into pass 2
+    assert across.flexion_rad[-1] == pytest.approx(np.interp(0.15, t, q), abs=1e-9)
+    after = ref.window(6.5, 5, 0.01)                        # past the 3 passes: held
+    assert np.allclose(after.flexion_rad, q[-1]) and np.allclose(after.flexion_rate_rad_s, 0.0)

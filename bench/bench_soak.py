@@ -1,0 +1,480 @@
+#!/usr/bin/env python3
+"""Soak benchmark of the real-time ROS graph: ``knee launch --realtime`` (mocap, model,
+controller, recorder as separate processes on real DDS, 100 Hz) on a long walk, watching each
+node's memory, the frames and the controller's deadline.
+
+    .venv/bin/python bench/bench_soak.py [--minutes 10] [--walk-minutes 1] [--mode orthosis|healthy]
+                                         [--keep DIR]
+
+One command; prints the machine and the figures, each target marked PASS or FAIL (no
+assertions: speed and soak are measured in benchmarks, not tests).  ``--minutes 1`` is a quick
+try (about 1.5 min of wall time); ``--minutes 60`` is the long soak.
+
+The walk
+    :func:`knee_mocap.long_walk.repeat_cycle` of the bundled ``PiG_Motion3_FF.c3d``: its first full
+    left gait cycle (108 frames at 100 Hz = 1.08 s) repeated to ``--walk-minutes`` (default 1:
+    56 cycles, 6048 frames), continuous, in one C3D; ``knee launch --realtime --repeat P`` replays
+    it ``P = ceil(minutes / walk length)`` times back to back (the mocap node's ``repeat``; the
+    controller's preview wraps around the recording, ``reference_repeat``), so the session lasts
+    ``--minutes``.  One C3D holds at most 65535 frames (10.9 min at 100 Hz: ezc3d writes and
+    reads no more), hence the repetition for the hour.  A longer file costs memory in the mocap
+    and controller nodes, which hold the whole recording (about 1 GB each for a 10-minute file,
+    flat over the run): ``--walk-minutes 10`` measures that.
+
+Memory
+    Every ``--interval`` (30) seconds from the start of the replay (the mocap node's
+    ``replaying`` line), the resident set (RSS) of each node process, found among the descendants of
+    the ``knee launch`` process by its ``__node:=<name>`` argument (psutil; ``/proc`` without it),
+    and once more at the end of the walk, before the graph is stopped.  Target: the growth from the
+    sample at 1 minute to the end <= 5 % for every node.
+
+Frames and the controller
+    From the run directory ``knee launch`` writes: the mocap node's ``end of recording: N frames
+    published`` line, the bag's message counts (:func:`knee_bringup.bagutil.check_bag`), the
+    controller's ``/knee/controller_status`` messages in the bag (one per step: a step whose
+    ``status`` contains 'timeout' missed the solve deadline; ``solver_ok`` != 1 a failed step;
+    ``supervisor_state`` changes are the supervisor's events, also logged by the controller as
+    ``supervisor: ...``) and ``summary.json`` (commands, solver failures, knee RMSE).  Targets: no
+    frame lost (frames in the recording = frames published = Vicon messages in the bag) and 0
+    controller timeouts.
+
+``knee launch`` puts the graph on a ROS domain of its own with discovery on this machine only
+(docs/graph.md, "Isolation").  The walk and the run directory go to
+a temporary folder, deleted at the end, unless ``--keep DIR`` (then ``DIR/walk.c3d``,
+``DIR/run-<mode>/``, ``DIR/launch.log``).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from machine import describe
+
+#: the four node processes of the graph: ROS node name -> short name
+NODES = {'mocap_node': 'mocap', 'model_node': 'model', 'controller_node': 'controller',
+         'recorder_node': 'recorder'}
+VICON = '/mocap/vicon/joint_states'
+STATUS = '/knee/controller_status'
+#: frames one C3D holds (16-bit frame numbers; knee_mocap.long_walk refuses more)
+MAX_C3D_FRAMES = 65535
+RSS_GROWTH_TARGET_PCT = 5.0
+MIB = 1024.0 * 1024.0
+
+
+# -- the walk ----------------------------------------------------------------------------------
+def bundled_walk() -> Path:
+    from knee_bringup.launcher import bundled_input
+    return bundled_input()
+
+
+def cycle_frames(src: Path, tmp: Path) -> tuple[int, float]:
+    """Frames of the one left cycle repeat_cycle repeats, and the recording's rate (Hz)."""
+    from knee_mocap.long_walk import repeat_cycle
+    from knee_mocap.recording import load_recording
+    rec = load_recording(repeat_cycle(src, tmp / 'one_cycle.c3d', 1, side='left'))
+    return rec.n_frames, rec.rate_hz
+
+
+# -- memory ------------------------------------------------------------------------------------
+def _descendants_proc(pid: int) -> list[int]:
+    """Descendants of ``pid`` from /proc/*/stat (field 4 is the parent's pid)."""
+    parent: dict[int, int] = {}
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / 'stat').read_text()
+        except OSError:
+            continue
+        parent[int(d.name)] = int(stat[stat.rindex(')') + 2:].split()[1])
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def node_rss(launcher_pid: int) -> dict[str, float]:
+    """RSS (bytes) of each node process under the launcher, by its ``__node:=`` argument."""
+    out: dict[str, float] = {}
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        try:
+            procs = psutil.Process(launcher_pid).children(recursive=True)
+        except psutil.Error:
+            return out
+        for p in procs:
+            try:
+                argv = p.cmdline()
+                rss = p.memory_info().rss
+            except psutil.Error:
+                continue
+            for name, key in NODES.items():
+                if f'__node:={name}' in argv:
+                    out[key] = out.get(key, 0.0) + rss
+        return out
+    for pid in _descendants_proc(launcher_pid):
+        try:
+            argv = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace').split('\0')
+            status = Path(f'/proc/{pid}/status').read_text()
+        except OSError:
+            continue
+        m = re.search(r'^VmRSS:\s+(\d+) kB', status, re.M)
+        for name, key in NODES.items():
+            if m and f'__node:={name}' in argv:
+                out[key] = out.get(key, 0.0) + int(m.group(1)) * 1024.0
+    return out
+
+
+# -- the launcher's output -----------------------------------------------------------------------
+class LaunchOutput:
+    """Reads ``knee launch``'s output (to a log file) and notes what the soak needs."""
+
+    def __init__(self, proc: subprocess.Popen[str], log: Path) -> None:
+        self.proc = proc
+        self.log = log
+        self.tail: deque[str] = deque(maxlen=60)
+        self.replaying = threading.Event()
+        self.replay_t = math.nan
+        self.replay_frames: int | None = None
+        self.ended = threading.Event()
+        self.end_t = math.nan
+        self.published: int | None = None
+        self.supervisor_lines = 0
+        self.dropped_lines = 0
+        self.errors: list[str] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        with self.log.open('w', encoding='utf-8') as fh:
+            for line in self.proc.stdout:
+                fh.write(line)
+                fh.flush()
+                line = line.rstrip('\n')
+                self.tail.append(line)
+                if line.startswith('[mocap]') and 'replaying ' in line:
+                    m = re.search(r'\((\d+) frames', line)
+                    self.replay_frames = int(m.group(1)) if m else None
+                    self.replay_t = time.monotonic()
+                    self.replaying.set()
+                elif line.startswith('[mocap]') and 'end of recording:' in line:
+                    m = re.search(r'end of recording: (\d+) frames published', line)
+                    self.published = int(m.group(1)) if m else None
+                    self.end_t = time.monotonic()
+                    self.ended.set()
+                elif line.startswith('[controller]') and 'supervisor:' in line:
+                    self.supervisor_lines += 1
+                elif line.startswith('[controller]') and 'dropped message' in line:
+                    self.dropped_lines += 1
+                if ('[ERROR]' in line or 'Traceback' in line or 'exited with code' in line
+                        or 'timed out after' in line) and len(self.errors) < 20:
+                    self.errors.append(line)
+
+
+# -- the run -----------------------------------------------------------------------------------
+def launcher_argv() -> list[str]:
+    knee = Path(sys.executable).parent / 'knee'
+    return [str(knee), 'launch'] if knee.is_file() else [sys.executable, '-m',
+                                                           'knee_bringup.launcher']
+
+
+def soak(args: argparse.Namespace, work: Path) -> int:
+    from knee_mocap.long_walk import repeat_cycle
+    from knee_orthosis_ctrl.params import load_controller_params
+
+    src = bundled_walk()
+    t = time.monotonic()
+    n_cycle, rate = cycle_frames(src, work)
+    walk_minutes = min(args.walk_minutes, args.minutes)
+    cycles = max(1, math.ceil(walk_minutes * 60.0 / (n_cycle / rate) - 1e-9))
+    if cycles * n_cycle > MAX_C3D_FRAMES:
+        print(f'--walk-minutes {walk_minutes:g}: {cycles * n_cycle} frames, more than one C3D '
+              f'holds ({MAX_C3D_FRAMES}); nothing was run', flush=True)
+        return 2
+    passes = max(1, math.ceil(args.minutes * 60.0 / (cycles * n_cycle / rate) - 1e-9))
+    frames = cycles * n_cycle * passes
+    walk = repeat_cycle(src, work / 'walk.c3d', cycles, side='left')
+    print(f'walk: {src.name}, first left cycle ({n_cycle} frames at {rate:g} Hz = '
+          f'{n_cycle / rate:.2f} s) x {cycles} = {cycles * n_cycle} frames in one C3D '
+          f'({walk.name}, repeat_cycle, written in {time.monotonic() - t:.1f} s), replayed '
+          f'{passes} times = {frames} frames = {frames / rate / 60:.2f} min', flush=True)
+
+    run_dir = work / f'run-{args.mode}'
+    argv = launcher_argv() + ['--realtime', '--mode', args.mode, '--input', str(walk),
+                              '--repeat', str(passes), '--out', str(run_dir),
+                              '--ready-timeout', '600']
+    env = dict(os.environ)
+    print(f'graph: {" ".join(argv)}', flush=True)
+    print(f'RSS every {args.interval:g} s from the start of the replay', flush=True)
+    t_launch = time.monotonic()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env, cwd=str(work), start_new_session=True)
+    out = LaunchOutput(proc, work / 'launch.log')
+    samples: list[tuple[float, dict[str, float]]] = []
+    every_minute = max(1, int(round(60.0 / args.interval)))
+    try:
+        while not out.replaying.wait(0.5):
+            if proc.poll() is not None:
+                break
+        if out.replaying.is_set():
+            t0 = out.replay_t
+            k = 0
+            while True:
+                ended = out.ended.wait(max(0.0, t0 + k * args.interval - time.monotonic()))
+                if proc.poll() is not None:
+                    break
+                samples.append((time.monotonic() - t0, node_rss(proc.pid)))
+                if ended:
+                    break
+                if k % every_minute == 0:
+                    rss = samples[-1][1]
+                    print(f'  t={samples[-1][0]:6.0f} s  RSS ' + ', '.join(
+                        f'{n} {rss.get(n, math.nan) / MIB:.1f}' for n in NODES.values())
+                        + ' MiB', flush=True)
+                k += 1
+        code = proc.wait()
+    except KeyboardInterrupt:
+        proc.send_signal(signal.SIGINT)
+        proc.wait()
+        raise
+    finally:
+        out.thread.join(timeout=30)
+    wall = time.monotonic() - t_launch
+    print(f'knee launch exited {code} after {wall:.0f} s of wall time (replay '
+          f'{out.end_t - out.replay_t:.1f} s, from the mocap node\'s "replaying" line to its '
+          '"end of recording")', flush=True)
+    if code != 0 or not (run_dir / 'summary.json').is_file():
+        print('knee launch did not complete; its errors and last lines '
+              f'(whole log: {out.log}' + (')' if args.keep else ', deleted with the folder)')
+              + ':', flush=True)
+        for line in out.errors + ['...'] + list(out.tail):
+            print('    ' + line[:400], flush=True)
+    report(args, out, samples, run_dir, frames, load_controller_params().rate_hz)
+    return 0
+
+
+# -- the report --------------------------------------------------------------------------------
+def pass_fail(ok: bool) -> str:
+    return 'PASS' if ok else 'FAIL'
+
+
+def status_figures(bag: Path, rate_hz: float) -> dict[str, object]:
+    """What the controller's per-step status messages in the bag say."""
+    from knee_bringup.bagutil import read_messages
+    from knee_bringup.recorder import jazzy_typestore
+    store = jazzy_typestore()
+    stamps, solve, timeout, failed, states = [], [], [], [], []
+    for m in read_messages(bag, topics={STATUS}):
+        msg = store.deserialize_cdr(m.data, m.msgtype)
+        st = msg.header.stamp
+        values: dict[str, str] = {}
+        text = ''
+        for s in msg.status:
+            text += str(s.message)
+            for kv in s.values:
+                values[str(kv.key)] = str(kv.value)
+        stamps.append(st.sec + st.nanosec * 1e-9)
+        try:
+            solve.append(float(values.get('solve_time_ms', 'nan')))
+        except ValueError:
+            solve.append(math.nan)
+        timeout.append('timeout' in values.get('status', text).lower())
+        failed.append(values.get('solver_ok') != '1')
+        states.append(values.get('supervisor_state', ''))
+    t = np.array(stamps)
+    order = np.argsort(t, kind='stable')
+    t = t[order]
+    solve_a = np.array(solve)[order]
+    timeout_a = np.array(timeout, bool)[order]
+    states = [states[i] for i in order]
+    period = 1.0 / rate_hz
+    gaps = np.diff(t) if t.size > 1 else np.zeros(0)
+    missed = int(np.sum(np.maximum(0, np.round(gaps / period) - 1))) if gaps.size else 0
+    changes = [(float(t[i]), states[i - 1], states[i]) for i in range(1, len(states))
+               if states[i] != states[i - 1]]
+    per_min: list[int] = []
+    first, last = np.zeros(0), np.zeros(0)
+    if t.size:
+        minute = ((t - t[0]) // 60.0).astype(int)
+        per_min = [int(timeout_a[minute == k].sum()) for k in range(int(minute.max()) + 1)]
+        first = solve_a[(minute == 0) & np.isfinite(solve_a)]
+        last = solve_a[(minute == minute.max()) & np.isfinite(solve_a)]
+    return {'steps': int(t.size), 'timeouts': int(timeout_a.sum()),
+            'failed': int(np.sum(failed)), 'missed': missed,
+            'max_gap_ms': float(gaps.max() * 1e3) if gaps.size else math.nan,
+            'changes': changes, 'timeouts_per_min': per_min,
+            'solve_first': first, 'solve_last': last,
+            'leaving_normal': sum(1 for _, a, b in changes if a == 'normal')}
+
+
+def pct(a: np.ndarray) -> str:
+    if not a.size:
+        return 'n/a'
+    return f'p50 {np.percentile(a, 50):.2f} ms, p99 {np.percentile(a, 99):.2f} ms'
+
+
+def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: Path,
+           frames: int, rate_hz: float) -> None:
+    import json
+    targets: list[tuple[str, bool]] = []
+    # memory
+    print('RSS per node [MiB] (t from the start of the replay):', flush=True)
+    if samples:
+        times = np.array([s[0] for s in samples])
+        i1 = int(np.argmax(times >= 60.0)) if np.any(times >= 60.0) else len(samples) - 1
+        note = '' if times[i1] >= 60.0 else ' (the run is shorter than 1 min: last sample)'
+        print(f'    {"node":<11} {"t=%.0f s" % times[0]:>9} {"1 min":>9} {"end":>9} {"peak":>9}'
+              f'  growth after 1 min (t={times[i1]:.0f} s -> {times[-1]:.0f} s){note}',
+              flush=True)
+        for key in NODES.values():
+            series = np.array([s[1].get(key, math.nan) for s in samples]) / MIB
+            a, b = series[i1], series[-1]
+            growth = (b - a) / a * 100.0 if a > 0 else math.nan
+            ok = bool(np.isfinite(growth) and growth <= RSS_GROWTH_TARGET_PCT)
+            targets.append((f'{key} RSS growth {growth:+.2f} % <= {RSS_GROWTH_TARGET_PCT:g} %',
+                            ok))
+            print(f'    {key:<11} {series[0]:9.1f} {a:9.1f} {b:9.1f} {np.nanmax(series):9.1f}'
+                  f'  {growth:+.2f} %  {pass_fail(ok)}', flush=True)
+        step = max(1, int(round(60.0 / args.interval)))
+        shown = list(range(0, len(samples), step))
+        if shown[-1] != len(samples) - 1:
+            shown.append(len(samples) - 1)
+        print('    every minute: t [s] ' + ' '.join(f'{times[i]:.0f}' for i in shown), flush=True)
+        for key in NODES.values():
+            print(f'      {key:<11} ' + ' '.join(
+                f'{samples[i][1].get(key, math.nan) / MIB:.1f}' for i in shown), flush=True)
+    else:
+        print('    no samples (the replay did not start)', flush=True)
+        targets.append(('RSS sampled', False))
+
+    # frames
+    summary: dict = {}
+    try:
+        summary = json.loads((run_dir / 'summary.json').read_text(encoding='utf-8'))
+    except (OSError, ValueError) as exc:
+        print(f'summary.json: not readable ({exc})', flush=True)
+    bag = run_dir / 'bag'
+    counts: dict[str, int] = {}
+    complete = False
+    if bag.exists():
+        from knee_bringup.bagutil import BagError, check_bag
+        try:
+            status = check_bag(bag)
+            counts, complete = status.topic_counts, status.complete
+            print(f'bag: {"complete" if complete else "INCOMPLETE: " + "; ".join(status.problems)}'
+                  f', {status.message_count} messages over {status.duration_s:.1f} s: ' + ', '.join(
+                      f'{k} {v}' for k, v in sorted(counts.items())), flush=True)
+        except BagError as exc:
+            print(f'bag: {exc}', flush=True)
+    published = out.published
+    in_bag = counts.get(VICON)
+    print(f'frames replayed (the walk x its passes): {frames} (mocap node: {out.replay_frames} per pass)',
+          flush=True)
+    print(f"frames published: {published} (mocap node's 'end of recording' line)", flush=True)
+    print(f'mocap frames in the bag ({VICON}): {in_bag}', flush=True)
+    ok = published == frames and in_bag == published
+    dropped = (published - in_bag) if published is not None and in_bag is not None else None
+    targets.append((f'dropped frames {dropped} = 0 (recording {frames}, published {published}, '
+                    f'bag {in_bag}){"" if complete else "; bag incomplete"}', ok and complete))
+
+    # controller
+    st = status_figures(bag, rate_hz) if bag.exists() and counts.get(STATUS) else None
+    commands = summary.get('commands_total')
+    print(f'controller commands: {commands} (summary.json commands_total), steps '
+          f'(/knee/controller_status): {st["steps"] if st else None}; steps missing in the '
+          f'status time line: {st["missed"] if st else None} (largest gap '
+          f'{st["max_gap_ms"] if st else math.nan:.1f} ms of sim time)', flush=True)
+    print(f'solver failures: {summary.get("solver_failures")} (summary.json; steps with '
+          f'solver_ok != 1: {st["failed"] if st else None})', flush=True)
+    print(f'controller timeouts (status contains \'timeout\'): '
+          f'{st["timeouts"] if st else None}' + (
+              '; per minute: ' + ' '.join(str(n) for n in st['timeouts_per_min'])
+              if st else ''), flush=True)
+    if st:
+        print(f'solve time: first minute {pct(st["solve_first"])}; last minute '
+              f'{pct(st["solve_last"])}; whole run p50 {summary.get("solve_time_ms_p50")}, '
+              f'p99 {summary.get("solve_time_ms_p99")} ms (summary.json)', flush=True)
+        kinds: dict[str, int] = {}
+        for _, a, b in st['changes']:
+            kinds[f'{a}->{b}'] = kinds.get(f'{a}->{b}', 0) + 1
+        print(f'supervisor events: {len(st["changes"])} state changes in the status ('
+              + (', '.join(f'{k} {v}' for k, v in sorted(kinds.items())) or 'none')
+              + f'), {st["leaving_normal"]} times out of normal; {out.supervisor_lines} '
+              "'supervisor:' lines in the controller's log", flush=True)
+    print(f"controller 'dropped message' warnings in its log (throttled to one per 2 s): "
+          f'{out.dropped_lines}', flush=True)
+    timeouts = st['timeouts'] if st else None
+    targets.append((f'controller timeouts {timeouts} = 0 at {rate_hz:g} Hz', timeouts == 0))
+    rmse = summary.get('knee_rmse_deg')
+    rmse_rec = summary.get('knee_rmse_vs_recording_deg')
+    peak = summary.get('knee_max_abs_error_deg')
+    print(f'knee RMSE: {rmse if rmse is None else f"{rmse:.3f}"} deg (summary.json '
+          'knee_rmse_deg: simulated vs the reference tracked, over '
+          f'{summary.get("cycles")} full cycles); vs the recording '
+          f'{rmse_rec if rmse_rec is None else f"{rmse_rec:.3f}"} deg; peak |error| '
+          f'{peak if peak is None else f"{peak:.3f}"} deg', flush=True)
+    print('targets:', flush=True)
+    for text, ok in targets:
+        print(f'    {pass_fail(ok)}  {text}', flush=True)
+    print(f'soak {args.mode} {args.minutes:g} min: '
+          f'{pass_fail(all(ok for _, ok in targets))}', flush=True)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--minutes', type=float, default=10.0,
+                        help='length of the session, min (default 10; 1 = quick try; 60 = the hour)')
+    parser.add_argument('--walk-minutes', type=float, default=1.0,
+                        help='length of the walk in the C3D, replayed back to back to reach '
+                             '--minutes (default 1; at most 10.9, what one C3D holds)')
+    parser.add_argument('--mode', choices=('orthosis', 'healthy'), default='orthosis',
+                        help='simulation mode (default orthosis)')
+    parser.add_argument('--keep', type=Path, default=None, metavar='DIR',
+                        help='keep the walk, the run directory and the log in DIR '
+                             '(default: a temporary folder, deleted)')
+    parser.add_argument('--interval', type=float, default=30.0, metavar='S',
+                        help='RSS sampling period, s (default 30)')
+    args = parser.parse_args()
+    if args.minutes <= 0 or args.interval <= 0:
+        parser.error('--minutes and --interval must be > 0')
+    import ezc3d
+    try:
+        import psutil
+        versions = {'psutil': psutil.__version__}
+    except ImportError:
+        versions = {'psutil': 'none (/proc)'}
+    versions['ezc3d'] = getattr(ezc3d, '__version__', '?')
+    print(f'machine: {describe(versions)}', flush=True)
+    print(f'soak: knee launch --realtime --mode {args.mode}, {args.minutes:g} min walk',
+          flush=True)
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        if (args.keep / f'run-{args.mode}').exists():
+            parser.error(f'{args.keep / f"run-{args.mode}"} exists already')
+        print(f'keeping everything in {args.keep.absolute()}', flush=True)
+        return soak(args, args.keep.absolute())
+    with tempfile.TemporaryDirectory(prefix='bench_soak_') as tmp:
+        return soak(args, Path(tmp))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
