@@ -163,8 +163,11 @@ def graph(rate_hz: float, workdir: Path) -> dict[str, object]:
     params = workdir / f'probe-{rate_hz:g}.yaml'
     params.write_text('mocap_node:\n  ros__parameters:\n    wait_for_subscribers: '
                       f'{measurement_subscribers(build_graph("healthy")) + 2}\n')
+    # on this process's domain (knee launch would pick a free one of its own): the probe listens
+    domain = os.environ.get('ROS_DOMAIN_ID', '0') or '0'
     proc = subprocess.run([sys.executable, '-m', 'knee_bringup.launcher', '--out', str(out),
-                           '--fast-rate-hz', str(rate_hz), '--params', str(params)],
+                           '--fast-rate-hz', str(rate_hz), '--params', str(params),
+                           '--domain', domain],
                           capture_output=True, text=True, timeout=600)
     stop.set()
     spinner.join(timeout=5)

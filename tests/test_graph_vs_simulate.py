@@ -116,7 +116,7 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
     meta = yaml.safe_load((launch / 'bag' / 'metadata.yaml').read_text())
     custom = meta['rosbag2_bagfile_information']['custom_data']
     assert custom == {'ros_domain_id': str(net['domain_id']),
-                      'ros_automatic_discovery_range': 'LOCALHOST'}
+                      'ros_automatic_discovery_range': 'LOCALHOST', 'ros_namespace': '/'}
     assert net['discovery_range'] == 'LOCALHOST' and net['domain_chosen'] == 'free'
     assert f"ROS domain {net['domain_id']} (chosen free for this run)" in logs[name]
 

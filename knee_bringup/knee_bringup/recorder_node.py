@@ -108,7 +108,8 @@ class RecorderNode(Node):
         # where the recorded graph lived (issue 15): its domain and discovery range
         network = {'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', '0') or '0',
                    'ros_automatic_discovery_range': os.environ.get(
-                       'ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET') or 'SUBNET'}
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET') or 'SUBNET',
+                   'ros_namespace': self.get_namespace()}
         self.recorder = BagRecorder(Path(bag_path).absolute(), topics,
                                     storage_id=str(self.get_parameter('storage_id').value),
                                     timestamps=str(self.get_parameter('timestamps').value),

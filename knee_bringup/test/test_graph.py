@@ -26,7 +26,8 @@ from knee_bringup.graph import (
 
 VALUES = {'input': '/data/walk.c3d', 'fast': True, 'wait_for_subscribers': 3, 'fast_rate_hz': 0.0,
           'bag_path': '/tmp/run/bag',
-          'bag_format': 'mcap', 'side': 'right', 'lockstep': True, 'reference_file': '/data/walk.c3d'}
+          'bag_format': 'mcap', 'side': 'right', 'lockstep': True, 'reference_file': '/data/walk.c3d',
+          'repeat': 1}
 
 
 def _launch_literals() -> dict[str, object]:

@@ -183,7 +183,7 @@ out.mkdir()
 real = resolve([s for s in build_graph('healthy') if s.key in ['recorder'] + cfg['real']],
                {'bag_path': str(out / 'bag'), 'bag_format': 'mcap', 'input': '', 'fast': True,
                 'fast_rate_hz': 0.0, 'wait_for_subscribers': 3, 'lockstep': False,
-                'reference_file': ''})
+                'reference_file': '', 'repeat': 1})
 specs = real + [NodeSpec(key=n['key'], package='test', executable='node.py',
                          name=n['name'], publishes=tuple(n.get('publishes', [])),
                          subscribes=tuple(n.get('subscribes', [])),
