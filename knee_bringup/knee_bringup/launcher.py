@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
 
@@ -271,11 +271,31 @@ def write_model_params(plan: LaunchPlan) -> Path | None:
     return path
 
 
+def user_parameter_names(path: Path | None, node: str) -> set[str]:
+    """The parameters the ``--params`` file sets for ``node`` (its section and ``/**``)."""
+    if path is None:
+        return set()
+    data = yaml.safe_load(path.read_text(encoding='utf-8')) or {}
+    names: set[str] = set()
+    for section in (node, '/' + node, '/**'):
+        params = (data.get(section) or {}).get('ros__parameters') or {}
+        names |= set(params)
+    return names
+
+
 def commands(plan: LaunchPlan, model_params: Path | None = None) -> dict[str, list[str]]:
     """key -> argv of every node of the plan (``--params`` appended after the node's own files;
-    ``model_params``, from :func:`write_model_params`, to the model and the controller)."""
+    ``model_params``, from :func:`write_model_params`, to the model and the controller).
+
+    ``--params`` is applied last, as documented: ROS gives a ``-p`` override precedence over any
+    parameter file, so a value the launcher would set with ``-p`` (``reference_file``,
+    ``wait_for_subscribers``, ...) is left out where the user's file sets it."""
     out = {}
     for spec in plan.specs:
+        mine = user_parameter_names(plan.params, spec.name)
+        if mine:
+            spec = replace(spec, parameters={k: v for k, v in spec.parameters.items()
+                                             if k not in mine})
         argv = node_command(spec)
         if model_params is not None and spec.key == 'model':
             argv += ['--params-file', str(model_params)]

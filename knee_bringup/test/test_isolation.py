@@ -95,3 +95,22 @@ def test_launch_options_repeat_domain_and_network_reach_the_nodes(tmp_path: Path
         make_plan(args(['--repeat', '0', '--out', str(tmp_path / 'a')]))
     with pytest.raises(ValueError, match='--domain'):
         make_plan(args(['--domain', '500', '--out', str(tmp_path / 'b')]))
+
+
+def test_the_params_file_wins_over_what_the_launcher_sets(tmp_path: Path) -> None:
+    """ROS gives ``-p`` precedence over parameter files: a value the launcher sets with ``-p``
+    must be left out where ``--params`` sets it, so that the user's file is applied last."""
+    import argparse
+
+    from knee_bringup.launcher import add_arguments, commands, make_plan
+    user = tmp_path / 'p.yaml'
+    user.write_text('mocap_node:\n  ros__parameters:\n    wait_for_subscribers: 7\n'
+                    'controller_node:\n  ros__parameters:\n    reference_file: ""\n')
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    plan = make_plan(parser.parse_args(['--params', str(user), '--out', str(tmp_path / 'r')]))
+    argv = commands(plan)
+    assert not any(a.startswith('wait_for_subscribers:=') for a in argv['mocap'])
+    assert not any(a.startswith('reference_file:=') for a in argv['controller'])
+    assert argv['mocap'][-2:] == ['--params-file', str(user.absolute())]
+    assert any(a.startswith('lockstep:=') for a in argv['mocap'])      # the rest is still set
