@@ -363,46 +363,42 @@ class Mpc:
         step_lin = ca.Function('step_lin', [xs, us, ws], [Fx, y, ca.densify(ca.vertcat(*jac))])
         step_y = ca.Function('step_y', [xs, us, ws], [Fx, y])
         n_jac = step_lin.size1_out(2)
-        # --- the model along the linearisation trajectory Xlin (nodes 0..N-1, Xlin_0 = x0):
-        # F_k = F(Xlin_k, Ubar_k), y at the output nodes, jacobians at the linearisation nodes
-        # (T = [vec F, vec Y, vec L]); no recursion, so every node is evaluated exactly
-        zin = ca.MX.sym('z', nx * N + N + nw * N)
-        Xlin_in = ca.reshape(zin[:nx * N], nx, N)
-        Ubar_in = zin[nx * N:nx * N + N]
-        W_in = ca.reshape(zin[nx * N + N:], nw, N)
-        F_list, Y_list, L_list = [], [], []
+        # --- the trajectory: the model rolled out from x0 under the plan Ubar, the outputs at
+        # the output nodes, the jacobians at the linearisation nodes (T = [vec X, vec Y, vec L])
+        zin = ca.MX.sym('z', nx + N + nw * N)
+        x0_in = zin[:nx]
+        Ubar_in = zin[nx:nx + N]
+        W_in = ca.reshape(zin[nx + N:], nw, N)
+        xk = x0_in
+        X_list, Y_list, L_list = [x0_in], [], []
         for k in range(N):
             if k in lin_nodes:
-                xn, yk, jk = step_lin(Xlin_in[:, k], Ubar_in[k], W_in[:, k])
+                xk, yk, jk = step_lin(xk, Ubar_in[k], W_in[:, k])
                 L_list.append(jk)
             else:
-                xn, yk = step_y(Xlin_in[:, k], Ubar_in[k], W_in[:, k])
+                xk, yk = step_y(xk, Ubar_in[k], W_in[:, k])
             if nc and k in out_nodes:
                 Y_list.append(yk)
-            F_list.append(xn)
-        T_out = ca.vertcat(*F_list, *(Y_list or [ca.MX(0, 1)]), *L_list)
-        traj = ca.Function(f'knee_mpc_nodes_{nx}x{nc}x{N}s{stride}l{ls}', [zin], [T_out])
-        # --- condensing: x_k = a_k + M_k dv, dv = [dUs (N), slacks (ns)] -------------------
-        # a_0 = x0, a_{k+1} = F_k + A_j (a_k - Xlin_k)   (j: the node's linearisation)
-        # M_{k+1} = A_j M_k + B_j u_half e_k;  y_k = Ybar_k + C_j (x_k - Xlin_k) + D_j u_half dUs_k
+            X_list.append(xk)
+        T_out = ca.vertcat(*X_list, *(Y_list or [ca.MX(0, 1)]), *L_list)
+        traj = ca.Function(f'knee_mpc_traj_{nx}x{nc}x{N}s{stride}l{ls}', [zin], [T_out])
+        # --- condensing: x_k = Xbar_k + M_k dv, dv = [dUs (N), slacks (ns)] -----------------
+        # M_{k+1} = A_j M_k + B_j u_half e_k;  y_k = Ybar_k + C_j M_k dv + D_j u_half dUs_k
+        # (j: the node's linearisation; at zero deviation the prediction is the rollout itself)
         nv = N + pb.ns
         T = ca.SX.sym('T', T_out.size1())
-        Fm = ca.reshape(T[:nx * N], nx, N)
-        o = nx * N
+        Xbar = ca.reshape(T[:nx * (N + 1)], nx, N + 1)
+        o = nx * (N + 1)
         Ybar = ca.reshape(T[o:o + nc * nY], nc, nY) if nc else None
         o += nc * nY
         Lm = ca.reshape(T[o:o + n_jac * nL], n_jac, nL)
-        Pq = ca.SX.sym('P', nx + nx * N + 2 * (N + 1) + 1 + N)
-        x0 = Pq[:nx]
-        Xlin = ca.reshape(Pq[nx:nx + nx * N], nx, N)
-        o = nx + nx * N
-        qref = Pq[o:o + N + 1]
-        qdref = Pq[o + N + 1:o + 2 * N + 2]
-        ups = Pq[o + 2 * N + 2]
-        Usbar = Pq[o + 2 * N + 3:]
-        a_k = x0
+        Pq = ca.SX.sym('P', 2 * (N + 1) + 1 + N)
+        qref = Pq[:N + 1]
+        qdref = Pq[N + 1:2 * N + 2]
+        ups = Pq[2 * N + 2]
+        Usbar = Pq[2 * N + 3:]
         M_k = ca.SX(nx, nv)
-        a_list, M_list, y_rows, y_off = [a_k], [M_k], [], []
+        M_list, y_rows = [M_k], []
         for k in range(N):
             col = Lm[:, k // ls]
             Ak = ca.reshape(col[:nx * nx], nx, nx)
@@ -410,17 +406,12 @@ class Mpc:
             e_k = ca.SX(1, nv)
             e_k[0, k] = pb.u_half
             if nc and k % stride == 0:
-                assert Ybar is not None         # reshaped from T whenever nc > 0
                 r = nx * nx + nx
                 Ck = ca.reshape(col[r:r + nc * nx], nc, nx)
                 Dk = col[r + nc * nx:r + nc * nx + nc]
-                y_off.append(Ybar[:, k // stride] + ca.mtimes(Ck, a_k - Xlin[:, k]))
                 y_rows.append(ca.mtimes(Ck, M_k) + ca.mtimes(Dk, e_k))
-            a_k = Fm[:, k] + ca.mtimes(Ak, a_k - Xlin[:, k])
             M_k = ca.mtimes(Ak, M_k) + ca.mtimes(Bk, e_k)
-            a_list.append(a_k)
             M_list.append(M_k)
-        Xbar = ca.horzcat(*a_list)
         aq = Xbar[pb.iq, 1:].T
         av = Xbar[pb.iqd, 1:].T
         Mq = ca.vertcat(*[M_list[k][pb.iq, :] for k in range(1, N + 1)])
@@ -443,19 +434,19 @@ class Mpc:
         rows: list[ca.DM | ca.SX] = [Dt, Mq + ca.repmat(e_rom, N, 1), Mq - ca.repmat(e_rom, N, 1)]
         offs = [du_bar, aq, aq]
         if nc:
+            assert Ybar is not None         # reshaped from T whenever nc > 0
             Yrows = ca.vertcat(*y_rows)      # node-major: (node, constraint)
             for i, c in enumerate(pb.constraints):
                 idx = [j * nc + i for j in range(nY)]
                 e_s = ca.DM(1, nv)
                 e_s[0, N + 1 + i] = 1.0
-                yoff = ca.vertcat(*y_off)[idx] / c.scale
+                yoff = Ybar[i, :].T / c.scale
                 rows += [Yrows[idx, :] / c.scale + ca.repmat(e_s, nY, 1),
                          Yrows[idx, :] / c.scale - ca.repmat(e_s, nY, 1)]
                 offs += [yoff, yoff]
         cond = ca.Function(f'knee_mpc_condense_{nx}x{nc}x{N}s{stride}l{ls}', [Pq, T],
                            [ca.densify(H), ca.densify(g), ca.densify(ca.vertcat(*rows)),
-                            ca.densify(ca.vertcat(*offs)), ca.densify(ca.vertcat(*a_list)),
-                            ca.densify(ca.vertcat(*M_list))])
+                            ca.densify(ca.vertcat(*offs)), ca.densify(ca.vertcat(*M_list))])
         # the row bounds, in the order of _Problem.inequality_rows (shared with IpoptMpc)
         Xs = ca.SX.sym('X', nx, N + 1)
         _, lo, hi = pb.inequality_rows(Xs, ca.SX.sym('Us', N), ca.SX.sym('S', pb.ns),
@@ -465,7 +456,6 @@ class Mpc:
             traj, cond = compiled(traj), compiled(cond)
         self._traj = traj
         self._cond = cond
-        self._rollout = compiled(pb.F.mapaccum(N)) if compile else pb.F.mapaccum(N)
         self._bind_buffers()
         self._lo, self._hi = lo, hi
         self._nv = nv
@@ -626,38 +616,30 @@ class Mpc:
 
     def _qp_data(self, x0: NDArray, Usbar: NDArray, W: NDArray, qref: NDArray, qdref: NDArray,
                  ups: float) -> tuple | None:
-        """Roll the model out from ``x0`` under the plan ``Usbar`` (scaled), evaluate it and its
-        jacobians along that trajectory and condense: the QP data in the deviation from the
-        plan (numpy views, valid until the next call): H, g, A, b (row offsets), a (prediction
-        at zero deviation, stacked), M (prediction per deviation).  None if the trajectory or its
+        """Roll the model out from ``x0`` under the plan ``Usbar`` (scaled), linearise along it
+        and condense, in one call each: the QP data in the deviation from the plan (numpy views,
+        valid until the next call): H, g, A, b (row offsets), a (the rollout, stacked: the
+        prediction at zero deviation), M (prediction per deviation).  None if the rollout or its
         linearisation is not finite (outside the model's domain)."""
         pb = self.problem
         N, nx = pb.N, pb.nx
-        Ubar = pb.unscale_u(Usbar)
-        traj = np.asarray(self._rollout(x0, Ubar.reshape(1, -1), W))
-        Xlin = np.column_stack([x0, traj[:, :N - 1]])
-        if not np.all(np.isfinite(Xlin)):
-            return None
         z = self._zin
-        z[:nx * N] = Xlin.reshape(-1, order='F')
-        z[nx * N:nx * N + N] = Ubar
-        z[nx * N + N:] = W.reshape(-1, order='F')
+        z[:nx] = x0
+        z[nx:nx + N] = pb.unscale_u(Usbar)
+        z[nx + N:] = W.reshape(-1, order='F')
         self._traj_run()
         if not np.all(np.isfinite(self._T)):
             return None
         P = self._P
-        P[:nx] = x0
-        P[nx:nx + nx * N] = z[:nx * N]
-        o = nx + nx * N
-        P[o:o + N + 1] = qref
-        P[o + N + 1:o + 2 * N + 2] = qdref
-        P[o + 2 * N + 2] = ups
-        P[o + 2 * N + 3:] = Usbar
+        P[:N + 1] = qref
+        P[N + 1:2 * N + 2] = qdref
+        P[2 * N + 2] = ups
+        P[2 * N + 3:] = Usbar
         self._cond_run()
-        H, g, A, b, a, M = self._cond_views
-        if not self._finite(H, g, A, b, a):
+        H, g, A, b, M = self._cond_views
+        if not self._finite(H, g, A, b):
             return None
-        return H, g.reshape(-1), A, b.reshape(-1), a.reshape(-1), M
+        return H, g.reshape(-1), A, b.reshape(-1), self._T[:nx * (N + 1)], M
 
     @staticmethod
     def _finite(*vectors: Any) -> bool:
