@@ -48,12 +48,13 @@ def monitor_profile() -> Path:
     return package_share('knee_bringup') / 'config' / 'fastdds_monitor.xml'
 
 
-def use_monitor_profile(env: dict[str, str] | None = None) -> None:
-    """Give this process's (the launcher's) participants :func:`monitor_profile`, unless the user
-    set a Fast DDS profile of their own."""
-    target = os.environ if env is None else env
-    if not target.get(PROFILES_VARIABLE) and monitor_profile().is_file():
-        target[PROFILES_VARIABLE] = str(monitor_profile())
+def set_launcher_environment(discovery_range: str) -> None:
+    """This process's (the launcher's) own participants, the probe and the monitor: they look in
+    the run's discovery range and use :func:`monitor_profile`, unless the user set a Fast DDS
+    profile of their own.  (The run's nodes get :func:`child_environment`.)"""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    if not os.environ.get(PROFILES_VARIABLE) and monitor_profile().is_file():
+        os.environ[PROFILES_VARIABLE] = str(monitor_profile())
 
 
 def child_environment(env: dict[str, str]) -> dict[str, str]:

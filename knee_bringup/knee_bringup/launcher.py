@@ -65,7 +65,7 @@ from knee_bringup.graph import (
 )
 from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
                                     check_domain, child_environment, environment_domain,
-                                    lease_free_domain, use_monitor_profile)
+                                    lease_free_domain, set_launcher_environment)
 from knee_bringup.process_group import ProcessGroup
 from knee_bringup.recorder import DEFAULT_STORAGE_ID, STORAGE_IDS
 
@@ -326,8 +326,7 @@ def choose_network(plan: LaunchPlan) -> tuple[RunNetwork, DomainLease | None]:
     if plan.domain is not None:
         return RunNetwork(plan.domain, plan.network, '--domain'), None
     # the probe must look where the run will look: the run's discovery range
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = NETWORKS[plan.network]
-    use_monitor_profile()
+    set_launcher_environment(NETWORKS[plan.network])
     from knee_bringup.graph_monitor import domain_is_silent    # rclpy only once input is checked
     lease = lease_free_domain(domain_is_silent, exclude={environment_domain()})
     return RunNetwork(lease.domain_id, plan.network, 'free'), lease
@@ -373,8 +372,7 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
     env = child_environment(dict(os.environ, ROS_LOG_DIR=str(plan.out_dir / 'log')))
     if network is not None:
         env.update(network.env())
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = network.discovery_range   # the monitor's
-        use_monitor_profile()
+        set_launcher_environment(network.discovery_range)       # the monitor's
     group = group or ProcessGroup()
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}

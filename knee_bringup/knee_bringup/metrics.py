@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from knee_mocap.events import GaitEvent, full_cycles
 from knee_mocap.events import normalise_cycles as _mocap_normalise_cycles
+from knee_orthosis_ctrl.run_summary import cycles_mask
 
 from knee_bringup.runfiles import (LOADS, RECORDED_KNEE, REFERENCE_KNEE, SIMULATED_KNEE,
                                    RunData)
@@ -230,10 +231,7 @@ class RunAnalysis:
         return rmse(err[np.isfinite(err)])
 
     def _in_cycles(self, err: np.ndarray) -> np.ndarray:
-        t = self.run.time_s
-        mask = np.zeros(t.shape, bool)
-        for t0, t1 in self.cycles:
-            mask |= (t >= t0) & (t <= t1)
+        mask = cycles_mask(self.run.time_s, self.cycles)
         return err[mask & np.isfinite(err)]
 
     @property
