@@ -113,10 +113,6 @@ class NodeSpec:
     ready_log: str | None = None
     #: the (bool) launch argument that switches an optional node on; None: always started.
     condition: str | None = None
-    #: CPU niceness increment ``knee launch`` starts the node with: the control loop (controller)
-    #: keeps the default priority, the recorder and the visualizer run below it, so that on a
-    #: machine with few cores logging never delays a control step (issue 12).
-    nice: int = 0
 
 
 def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) -> list[NodeSpec]:
@@ -148,7 +144,6 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
         optional.append(NodeSpec(
             key='visualizer', package='knee_bringup', executable='visualizer_node',
             name='visualizer_node', parameters={'use_sim_time': True}, condition='markers',
-            nice=10,
             publishes=(MARKER_TOPIC,), subscribes=(KNEE_STATE_TOPIC,)))
     return optional + [
         NodeSpec(
@@ -157,7 +152,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             param_files=(('knee_bringup', 'config/recorder.yaml'),),
             parameters={'use_sim_time': True, 'bag_path': Arg('bag_path'),
                         'storage_id': Arg('bag_format')},
-            subscribes=recorded, nice=10),
+            subscribes=recorded),
         NodeSpec(
             key='model', package='knee_model', executable='model_node', name='model_node',
             param_files=MODEL_PARAM_FILES[mode],

@@ -391,7 +391,7 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
         first = [s for s in plan.specs if s.key != 'mocap']
         for spec in first:
             group.start(spec.key, argvs[spec.key], env=env, cwd=plan.out_dir,
-                        watch=[spec.ready_log] if spec.ready_log else [], nice=spec.nice)
+                        watch=[spec.ready_log] if spec.ready_log else [])
 
         def not_ready() -> list[str]:
             return monitor.missing(first) + [

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TextIO
 
@@ -32,18 +32,6 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-def _child_setup(nice: int) -> Callable[[], None]:
-    """The child's set-up between fork and exec: die with the parent, then lower its priority."""
-    def setup() -> None:  # pragma: no cover - runs in the child
-        _die_with_parent()
-        if nice > 0:
-            try:
-                os.nice(nice)
-            except OSError:
-                pass
-    return setup
 
 
 @dataclass
@@ -87,11 +75,8 @@ class ProcessGroup:
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
-              cwd: str | os.PathLike[str] | None = None, watch: Sequence[str] = (),
-              nice: int = 0) -> Child:
-        """Start ``argv`` as child ``name`` (unique); ``watch``: output substrings to look for;
-        ``nice``: the child's niceness increment (>= 0: a lower CPU priority, no privilege
-        needed)."""
+              cwd: str | os.PathLike[str] | None = None, watch: Sequence[str] = ()) -> Child:
+        """Start ``argv`` as child ``name`` (unique); ``watch``: output substrings to look for."""
         if name in self.children:
             raise ValueError(f'process {name!r} started twice')
         full_env = dict(os.environ if env is None else env)
@@ -101,7 +86,7 @@ class ProcessGroup:
             popen = subprocess.Popen(
                 list(argv), env=full_env, cwd=cwd, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_child_setup(nice) if sys.platform.startswith('linux') else None)
+                preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)
         except OSError as exc:
             raise OSError(f'{name}: cannot start {argv[0]}: {exc.strerror}') from None
         child = Child(name, list(argv), popen, threading.Thread(),
