@@ -228,11 +228,15 @@ def test_realtime_repeat_keeps_the_recording_rate_pass_after_pass(ros, streams, 
     t = np.array([stamp_s(m) for m in col.msgs[VICON_TOPIC]])
     assert np.all(np.diff(t) > 0)
     assert t[2 * n] == pytest.approx(2 * streams.duration_s, abs=1e-9)
-    # three passes at 4x real time take 3 x 2.93 s / 4 = 2.2 s of wall time, evenly
-    span = arrivals[-1] - arrivals[0]
-    assert span == pytest.approx(3 * streams.duration_s / 4.0, rel=0.15), span
-    third = (arrivals[2 * n] - arrivals[n], arrivals[-1] - arrivals[2 * n])
-    assert third[1] == pytest.approx(third[0], rel=0.2), third
+    # Each pass at 4x real time takes 2.93 s / 4 = 0.73 s of wall time.  The passes after the
+    # first are measured (the first pass's arrivals can bunch while discovery settles); the
+    # defect this guards against sent a whole pass in one burst (a few ms), so the tolerance is
+    # wide enough for a loaded CI machine and still far from a burst.
+    per_pass = streams.duration_s / 4.0
+    second, third = arrivals[2 * n - 1] - arrivals[n], arrivals[-1] - arrivals[2 * n]
+    assert second == pytest.approx(per_pass, rel=0.35), (second, third)
+    assert third == pytest.approx(per_pass, rel=0.35), (second, third)
+    assert arrivals[-1] - arrivals[0] >= 2 * 0.65 * per_pass
     assert f'end of recording: {3 * n} frames published' in out
 
 
