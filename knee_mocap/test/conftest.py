@@ -1,4 +1,4 @@
-"""Shared paths to the real sample recordings (../shared/data beside the repository)."""
+"""Paths to the real sample recordings (tests/data in the repository, see its PROVENANCE.md)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,7 +7,7 @@ import pytest
 
 from knee_mocap.recording import Recording, load_recording
 
-DATA = (Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data').resolve()
+DATA = (Path(__file__).resolve().parents[2] / 'tests' / 'data').resolve()
 PIG_WALK = DATA / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
 PIG_STATIC = DATA / 'vicon-pig-walk' / 'PiG_Calibration3_FF.c3d'
 STAIRS_C3D = DATA / 'vicon-nexus-stairs' / 'Movement_trial.c3d'
