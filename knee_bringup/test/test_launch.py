@@ -334,7 +334,7 @@ def test_real_mocap_node_replays_the_bundled_walk_into_the_bag(tmp_path: Path) -
     assert proc.returncode == 0, rest
     status = check_bag(tmp_path / 'run' / 'bag')
     assert status.complete, status.describe() + '\n' + rest
-    # PiG_Motion3_FF.c3d: 293 frames at 100 Hz (shared/data/PROVENANCE.md), all of them recorded,
+    # PiG_Motion3_FF.c3d: 293 frames at 100 Hz (tests/data/PROVENANCE.md), all of them recorded,
     # and relayed through the two stand-in nodes; 2.92 s of recording time
     for topic in (VICON, '/mocap/imu/joint_states', '/clock', '/knee/reference',
                   '/knee/joint_states'):

@@ -20,7 +20,7 @@ from knee_model.params import WINTER_SHANK_MASS_PER_BODY_MASS, WINTER_THIGH_LENG
 
 REPO = Path(__file__).resolve().parents[2]
 BUNDLED_STATIC = REPO / 'knee_mocap' / 'knee_mocap' / 'data' / 'PiG_Calibration3_FF.c3d'
-STAIRS_STATIC = REPO / '..' / 'shared' / 'data' / 'vicon-nexus-stairs' / 'Static_trial.c3d'
+STAIRS_STATIC = REPO / 'tests' / 'data' / 'vicon-nexus-stairs' / 'Static_trial.c3d'   # tests/data/PROVENANCE.md
 KNEE = [sys.executable, '-m', 'knee_bringup.cli']
 
 

@@ -13,6 +13,7 @@ PIG_STATIC = DATA / 'vicon-pig-walk' / 'PiG_Calibration3_FF.c3d'
 STAIRS_C3D = DATA / 'vicon-nexus-stairs' / 'Movement_trial.c3d'
 STAIRS_CSV = DATA / 'vicon-nexus-stairs' / 'Movement_trial.csv'
 STAIRS_STATIC = DATA / 'vicon-nexus-stairs' / 'Static_trial.c3d'
+IMU_WALK = DATA / 'imu-foot-walk'
 BUNDLED_WALK = Path(__file__).resolve().parents[1] / 'knee_mocap' / 'data' / 'PiG_Motion3_FF.c3d'
 
 

@@ -24,12 +24,10 @@ from knee_mocap.events import (detect_events, full_cycles, match_events,  # noqa
 from knee_mocap.filters import lowpass  # noqa: E402
 from knee_mocap.recording import fill_gaps, load_recording  # noqa: E402
 
+from conftest import PIG_WALK as WALK, STAIRS_C3D as STAIRS, STAIRS_CSV  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
-DATA = (HERE.parents[1] / '..' / 'shared' / 'data').resolve()
 IMG = HERE.parents[1] / 'docs' / 'img'
-WALK = DATA / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
-STAIRS = DATA / 'vicon-nexus-stairs' / 'Movement_trial.c3d'
-STAIRS_CSV = DATA / 'vicon-nexus-stairs' / 'Movement_trial.csv'
 #: Schwartz et al. 2008 normative knee flexion (ANCHORS.md "Gait"), % cycle -> deg
 SCHWARTZ_PCT = np.arange(0, 101, 10)
 SCHWARTZ_DEG = np.array([5.5, 18.9, 16.9, 10.8, 6.8, 11.6, 34.1, 59.4, 50.8, 19.0, 5.2])

@@ -12,7 +12,8 @@ from knee_mocap.accel import (
     load_accelerometer_params, m_s2_to_counts, read_accelerometer_log, sniff_accelerometer_log,
     write_accelerometer_log)
 
-DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data'
+from conftest import IMU_WALK
+
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mocap_node.yaml'
 G = STANDARD_GRAVITY_M_S2
 
@@ -93,7 +94,7 @@ def test_calibrate_six_poses_recovers_offset_and_scale() -> None:
 
 
 def test_still_period_on_real_imu_recording() -> None:
-    rows = np.loadtxt(DATA / 'imu-foot-walk' / 'imu_sample.csv', delimiter=',', skiprows=2, max_rows=2000)
+    rows = np.loadtxt(IMU_WALK / 'imu_sample.csv', delimiter=',', skiprows=2, max_rows=2000)
     acc = rows[:, [1, 3, 5]]          # left foot acc_x, acc_y, acc_z, m/s²
     i0, i1 = find_still_period(acc, 204.8, window_s=0.5)
     assert i1 < 160                    # the recording starts standing for ~0.7 s

@@ -17,7 +17,8 @@ from knee_mocap.imu import (
     integrate_naive, integrate_with_drift_control, knee_flexion_from_inclinations,
     segment_inclination, stride_lengths)
 
-DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'imu-foot-walk'
+from conftest import IMU_WALK
+
 G = STANDARD_GRAVITY_M_S2
 IMU_RATE_HZ = 204.8     # PROVENANCE.md
 MOCAP_RATE_HZ = 100.0
@@ -91,9 +92,9 @@ def test_drift_control_bounds_the_error_of_biased_double_integration() -> None:
 
 def _load_imu_foot() -> tuple[ImuRecording, np.ndarray, list[str]]:
     # the gaitmap sample's gyroscope is in deg/s (swing peaks ~330; PROVENANCE.md says rad/s)
-    imu = read_imu_csv(str(DATA / 'imu_sample.csv'), IMU_RATE_HZ, gyro_unit='deg/s')
-    mocap = np.loadtxt(DATA / 'mocap_sample.csv', delimiter=',', skiprows=2)
-    with open(DATA / 'mocap_sample.csv', encoding='utf-8') as f:
+    imu = read_imu_csv(str(IMU_WALK / 'imu_sample.csv'), IMU_RATE_HZ, gyro_unit='deg/s')
+    mocap = np.loadtxt(IMU_WALK / 'mocap_sample.csv', delimiter=',', skiprows=2)
+    with open(IMU_WALK / 'mocap_sample.csv', encoding='utf-8') as f:
         names = f.readline().strip().split(',')
     return imu, mocap, names
 
@@ -108,7 +109,7 @@ def _foot_markers(mocap: np.ndarray, names: list[str], side: str) -> np.ndarray:
 
 def _stride_anchors(gyr: np.ndarray, side: str) -> list[tuple[int, int]]:
     """Mid-stance anchors of consecutive strides listed in stride_borders_sample.csv."""
-    with open(DATA / 'stride_borders_sample.csv', encoding='utf-8') as f:
+    with open(IMU_WALK / 'stride_borders_sample.csv', encoding='utf-8') as f:
         borders = [(int(r['start']), int(r['end'])) for r in csv.DictReader(f) if r['foot'] == side]
     ff = [foot_flat_index(gyr, s, e, IMU_RATE_HZ) for s, e in borders]
     return [(ff[k], ff[k + 1]) for k in range(len(borders) - 1) if borders[k][1] == borders[k + 1][0]]

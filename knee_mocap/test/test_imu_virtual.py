@@ -1,8 +1,6 @@
 """Knee angle from virtual ADXL335 accelerometers computed from the Vicon sample, against the markers."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -12,12 +10,12 @@ from knee_mocap.recording import load_recording
 from knee_mocap.virtual_imu import (
     VirtualImuConfig, imu_knee_angles, virtual_accelerometer_log, virtual_specific_force)
 
-C3D = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
+from conftest import PIG_WALK
 
 
 @pytest.fixture(scope='module')
 def rec():
-    return load_recording(C3D)
+    return load_recording(PIG_WALK)
 
 
 @pytest.fixture(scope='module')

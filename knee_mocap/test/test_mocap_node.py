@@ -29,7 +29,8 @@ from knee_mocap.recording import load_recording
 from knee_mocap.serial_input import format_line
 from knee_mocap.virtual_imu import virtual_accelerometer_log
 
-SAMPLE = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
+from conftest import PIG_WALK
+
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mocap_node.yaml'
 QOS = QoSProfile(depth=2000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -45,7 +46,7 @@ def ros():
 
 @pytest.fixture(scope='module')
 def streams():
-    return build_streams(SAMPLE)
+    return build_streams(PIG_WALK)
 
 
 class Collector:
@@ -106,7 +107,7 @@ def stamp_s(msg) -> float:
 def test_streams_match_the_angle_core_and_the_stored_events(streams) -> None:
     from knee_mocap.angles import compute_knee_angles
 
-    rec = load_recording(SAMPLE)
+    rec = load_recording(PIG_WALK)
     ka = compute_knee_angles(rec, method='pig')
     assert bundled_recording().is_file()
     assert streams.time_s.size == 293 and streams.rate_hz == 100.0
@@ -120,7 +121,7 @@ def test_streams_match_the_angle_core_and_the_stored_events(streams) -> None:
     assert len(streams.events) == len(rec.events) == 12
     assert kinds.count('heel_strike') == 6 and kinds.count('toe_off') == 6
     with pytest.raises(ValueError, match='method'):
-        build_streams(SAMPLE, method='knee_o_meter')
+        build_streams(PIG_WALK, method='knee_o_meter')
 
 
 def test_fast_replay_delivers_every_frame_in_order(ros, streams, tmp_path) -> None:
@@ -241,7 +242,7 @@ def test_realtime_repeat_keeps_the_recording_rate_pass_after_pass(ros, streams, 
 
 
 def test_accelerometer_log_input_publishes_imu_only(ros, tmp_path) -> None:
-    rec = load_recording(SAMPLE)
+    rec = load_recording(PIG_WALK)
     log = virtual_accelerometer_log(rec, sides=('right',), seed=5)
     path = write_accelerometer_log(tmp_path / 'arduino_log.csv', log.time_s, log.counts, unit='counts',
                                    rate_hz=log.rate_hz, params=log.params)
@@ -330,7 +331,7 @@ def test_markers_without_plug_in_gait_set_still_publish_vicon(tmp_path) -> None:
     """A file with trochanter markers instead of the pelvis: three-point angles, no virtual IMU."""
     import ezc3d
 
-    c = ezc3d.c3d(str(SAMPLE))
+    c = ezc3d.c3d(str(PIG_WALK))
     labels = list(c['parameters']['POINT']['LABELS']['value'])
     for old, new in (('LASI', 'LHIP'), ('RASI', 'RHIP')):
         labels[labels.index(old)] = new

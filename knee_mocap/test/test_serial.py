@@ -14,7 +14,7 @@ from knee_mocap.serial_input import (
     MILLIS_WRAP, SerialAccelerometer, SerialLineError, format_line, parse_line)
 from knee_mocap.virtual_imu import virtual_accelerometer_log
 
-C3D = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
+from conftest import PIG_WALK
 
 
 @pytest.fixture()
@@ -87,7 +87,7 @@ def test_live_knee_angle_from_streamed_virtual_accelerometers(pty_pair) -> None:
     from knee_mocap.filters import butter_sos
 
     master, port = pty_pair
-    rec = load_recording(C3D)
+    rec = load_recording(PIG_WALK)
     log = virtual_accelerometer_log(rec, sides=('left',), seed=2)
     th, sh = log.counts['left_thigh'], log.counts['left_shank']
     live = LiveKneeAngle(rec.rate_hz, cutoff_hz=2.0, order=2)

@@ -18,7 +18,8 @@ from knee_orthosis_ctrl.closed_loop import simulate
 from knee_orthosis_ctrl.simulate_cli import _default_input
 
 BUNDLED = _default_input()
-SHARED = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data'
+#: the project's sample recordings (tests/data, see its PROVENANCE.md)
+DATA = Path(__file__).resolve().parents[2] / 'tests' / 'data'
 
 
 @pytest.fixture(scope='module')
@@ -33,9 +34,9 @@ def orthosis(tmp_path_factory: pytest.TempPathFactory):
                     compile=False)
 
 
-def test_bundled_copy_is_the_shared_recording() -> None:
-    shared = SHARED / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
-    assert BUNDLED.read_bytes() == shared.read_bytes()
+def test_bundled_copy_is_the_sample_recording() -> None:
+    sample = DATA / 'vicon-pig-walk' / 'PiG_Motion3_FF.c3d'
+    assert BUNDLED.read_bytes() == sample.read_bytes()
 
 
 def test_healthy_mode_tracks_the_recorded_knee_within_1_5_deg(healthy) -> None:
