@@ -3,7 +3,7 @@
 # mass (kg, motor alone), rotor inertia (kg*m^2) and where the numbers come from.  The drive
 # multiplies the motor torque by belt_ratio * 2*pi / screw_lead_m * ds/dtheta (knee_model.orthosis),
 # so a motor's hinge torque depends on the design; the catalogue stays at the motor shaft.
-# Published figures are those of ../shared/reference/ANCHORS.md ("Orthosis, interface and actuators");
+# Published figures are those of docs/anchors.md ("Orthosis, interface and actuators");
 # whatever is not there is marked "assumed".
 motors:
   flat_70w:

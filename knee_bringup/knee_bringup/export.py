@@ -3,7 +3,7 @@
 OpenSim motion files (``.mot``, the Storage format) carry a header ending in ``endheader``, then a
 tab-separated table whose first column is ``time``.  OpenSim's knee coordinate (``knee_angle_r`` /
 ``knee_angle_l`` in gait2392 and Rajagopal 2016) is *negative in flexion*, while this project (and
-Plug-in Gait) reports flexion positive (``../shared/data/PROVENANCE.md``): the writer negates.
+Plug-in Gait) reports flexion positive (``tests/data/PROVENANCE.md``): the writer negates.
 
 Pure module: no rclpy.
 """

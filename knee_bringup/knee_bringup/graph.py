@@ -18,7 +18,7 @@ Values that come from the command line (``--input``, ``--realtime``, the bag pat
 :class:`Arg` placeholders in the graph and resolved by :func:`resolve` (the launcher) or by the
 launch file from its launch arguments.
 
-Topic names and types are those of ``../shared/design/CONTRACT.md`` ("Topics").
+Topic names and types are those of ``docs/contract.md`` ("Topics").
 """
 from __future__ import annotations
 

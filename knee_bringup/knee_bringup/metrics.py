@@ -2,7 +2,7 @@
 
 A gait cycle runs from one heel strike of a side to the next heel strike of the same side
 (0 % .. 100 %), the convention of the normative knee-angle curve in
-``../shared/reference/ANCHORS.md`` (Schwartz et al. 2008).  Errors are *simulated − measured*.
+``docs/anchors.md`` (Schwartz et al. 2008).  Errors are *simulated − measured*.
 
 Pure numpy; no rclpy.  Angles are passed in whatever unit the caller uses (the report uses degrees,
 the unit of the run directory's ``_deg`` columns) and come back in that unit.

@@ -269,7 +269,7 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
                   + ', '.join(sorted(set(empty))) + '.']
     lines += [
         '',
-        'For orientation (../shared/reference/ANCHORS.md): thigh pain threshold 35–89 N over'
+        'For orientation (docs/anchors.md): thigh pain threshold 35–89 N over'
         ' 20 cm² (Kozinc 2021); axial comfort limits thigh 867 ± 296 N, shank 702 ± 220 N'
         ' (Yandell 2020).',
         '',

@@ -1,6 +1,6 @@
 """Read and validate a run directory (written by ``knee simulate`` / ``knee launch``).
 
-A run directory holds (``../shared/design/CONTRACT.md`` "Files a run writes" and
+A run directory holds (``docs/contract.md`` "Files a run writes" and
 ``docs/INTERNAL_API.md`` "Run directory"):
 
 * ``summary.json`` -- one JSON object with the contract keys (``mode``, ``side``, ...);

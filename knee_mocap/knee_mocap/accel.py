@@ -1,6 +1,6 @@
 """ADXL335 accelerometers on an Arduino 10-bit ADC: counts -> m/s², calibration and log files.
 
-The thesis (section 4.3, Table 4.4; ../shared/reference/ANCHORS.md "The original study") used three
+The thesis (section 4.3, Table 4.4; docs/anchors.md "The original study") used three
 GY-61 boards (ADXL335, ±3 g, 300 mV/g at 3 V, ratiometric, zero-g at Vs/2) on an Arduino Mega 2560.
 The sensor model here follows the ADXL335 data sheet (Analog Devices, Rev. B):
 

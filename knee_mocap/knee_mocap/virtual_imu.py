@@ -1,6 +1,6 @@
 """Virtual ADXL335 accelerometers on the thigh and shank, computed from a marker recording.
 
-No raw-ADC leg accelerometer recording is available (../shared/data/PROVENANCE.md), so the
+No raw-ADC leg accelerometer recording is available (tests/data/PROVENANCE.md), so the
 accelerometer knee-angle path is validated on accelerometers *derived* from the Vicon sample:
 
 1. markers low-pass filtered (zero-phase Butterworth, :mod:`knee_mocap.filters`), Plug-in Gait

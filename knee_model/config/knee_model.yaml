@@ -1,8 +1,8 @@
 # Knee model parameters (knee_model.params.KneeParams) and model_node settings.
 # SI units; femur frame (x anterior, y proximal, origin at the condyle-circle centre); tibia-frame
 # points are in the tibia frame, equal to the femur frame at 0 deg flexion.  Flexion positive.
-# Sources: thesis = ../shared/reference/thesis.txt, ANCHORS = ../shared/reference/ANCHORS.md,
-# the design of the geometry: docs/model.md ("Geometry").
+# Sources: thesis = the 2016 TUT master's thesis (docs/anchors.md, "The original study"),
+# ANCHORS = docs/anchors.md, the design of the geometry: docs/model.md ("Geometry").
 model_node:
   ros__parameters:
     # --- model_node (thin ROS shell) -----------------------------------------------------------

@@ -2,7 +2,7 @@
 # (x anterior, y proximal, origin at the condyle centre), hinge flexion positive.
 # Load with knee_model.orthosis.load_orthosis_params(); as a ROS params file it merges with
 # knee_model.yaml under the same node (fields are unique names).  Sources: docs/orthosis.md and
-# ../shared/reference/ANCHORS.md ("Orthosis, interface and actuators").
+# docs/anchors.md ("Orthosis, interface and actuators").
 model_node:
   ros__parameters:
     # --- drive: motor -> toothed belt -> ball screw (thesis section 6.3, Fig. 6.8 items 1-3)

@@ -1,6 +1,6 @@
 """Position, velocity and acceleration analysis of the planar knee linkage (thesis section 5.2-5.3).
 
-Pure core module (no rclpy).  SI units; femur frame of ../shared/design/CONTRACT.md (x anterior,
+Pure core module (no rclpy).  SI units; femur frame of docs/contract.md (x anterior,
 y proximal, origin at the condyle-circle centre).  The generalized coordinate is knee flexion
 ``q`` (rad, + flexion): the tibia frame is turned by ``-q`` about +z.
 

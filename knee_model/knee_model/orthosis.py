@@ -1,6 +1,6 @@
 """Active knee orthosis mechanics (thesis section 6.3) and the knee moved by it (section 6.4).
 
-Pure core module (no rclpy).  SI units, sagittal plane, femur frame of ../shared/design/CONTRACT.md:
+Pure core module (no rclpy).  SI units, sagittal plane, femur frame of docs/contract.md:
 x anterior, y proximal, z to the right, origin at the centre of the femoral condyle circle.  Knee
 and hinge flexion are positive; a flexion is a rotation about -z.
 

@@ -5,13 +5,13 @@ The single source of the default values is ``knee_model/config/knee_model.yaml``
 has a :class:`ParamSpec` (description and admissible range) in :data:`PARAMETER_SPECS`; the loader
 enforces the ranges and the node turns them into ``ParameterDescriptor`` s.
 
-Frames (../shared/design/CONTRACT.md): sagittal plane, x anterior, y proximal, origin at the centre
+Frames (docs/contract.md): sagittal plane, x anterior, y proximal, origin at the centre
 of the femoral condyle circle.  Tibia-frame points are given in the tibia frame, which coincides
 with the femur frame at 0 deg flexion.  Knee flexion ``q`` is positive; the tibia then turns by
 ``-q`` about +z.
 
-Sources of the defaults (../shared/reference/ANCHORS.md, ../shared/reference/thesis.txt); the
-full discussion is in docs/model.md:
+Sources of the defaults (docs/anchors.md, and the 2016 thesis it summarises under "The original
+study"); the full discussion is in docs/model.md:
 
 * ``condyle_radius_m`` = 30 mm, ``patella_radius_m`` = 23 mm, ``tibia_length_m`` = 0.40 m,
   ``tibia_mass_kg`` = 3.75 kg, ``patella_mass_kg`` = 0.31 kg, ``femur_length_m`` = 0.46 m: thesis

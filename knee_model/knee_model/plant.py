@@ -4,7 +4,7 @@ Pure core module (no rclpy): command validation (finite, inside the model's inpu
 valid command kept), the femur motion input from the thigh inclination stream (rate from the
 message or differentiated, acceleration differentiated and low-passed with a scipy.signal
 Butterworth filter run sample by sample), integration with :class:`knee_model.compiled.PlantStepper`
-and the mapping of outputs to the JointState rows of ../shared/design/CONTRACT.md.
+and the mapping of outputs to the JointState rows of docs/contract.md.
 
 Every tick's sample is checked against the model's validity bounds (:mod:`knee_model.validity`):
 :attr:`Plant.validity` counts the invalid ones, and :attr:`Plant.valid` says whether the last is.

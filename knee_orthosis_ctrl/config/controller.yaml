@@ -1,6 +1,6 @@
 # knee_orthosis_ctrl controller parameters (SI units; names say which).  The single source of the
 # defaults: knee_orthosis_ctrl.params loads this file, and the node takes it with --params-file.
-# Sources of the limits: /work/shared/reference/ANCHORS.md (see knee_orthosis_ctrl/params.py).
+# Sources of the limits: docs/anchors.md (see knee_orthosis_ctrl/params.py).
 controller_node:
   ros__parameters:
     mode: healthy                     # healthy | orthosis

@@ -16,7 +16,7 @@ The controller sees the plant only through the joint-state rows of the contract
 deterministic: fixed steps, no wall-clock decisions (the solve timeout is not enforced offline;
 solve times are measured and reported).
 
-Writes the run directory of ``../shared/design/CONTRACT.md``: ``summary.json``,
+Writes the run directory of ``docs/contract.md``: ``summary.json``,
 ``timeseries.csv`` (columns in ``docs/INTERNAL_API.md``), ``events.csv``, plus
 ``supervisor_events.csv`` (every hold / ramp-to-safe / recovery with its reason).
 """

@@ -1,6 +1,6 @@
 """``knee_orthosis_ctrl controller_node``: the MPC controller in the ROS graph (a thin shell).
 
-Subscribes (../shared/design/CONTRACT.md):
+Subscribes (docs/contract.md):
 
 * ``/mocap/vicon/joint_states`` (sensor_msgs/JointState): the reference, ``<side>_knee_flexion``
   and ``<side>_thigh_inclination`` (position, velocity) - held over the horizon (live stream),

@@ -6,7 +6,7 @@ ROS ``controller_node: ros__parameters:`` form, so the very same file is given t
 range; the node turns them into ``ParameterDescriptor`` s and the loader enforces the same ranges,
 so offline and graph runs reject the same bad values.
 
-Sources of the defaults (see ``/work/shared/reference/ANCHORS.md``):
+Sources of the defaults (see ``docs/anchors.md``):
 
 * ``orthosis_rom_min_rad`` / ``orthosis_rom_max_rad`` = 0 .. 90 deg: flexion limited to 0-90 deg in
   the first weeks after ACL reconstruction ("Rehabilitation limits").

@@ -4,7 +4,7 @@ Every function takes plain numbers / numpy arrays in SI units; the metric *names
 of the value they hold (``_deg``, ``_mm``, ``_kpa`` for the human-facing table, as the contract
 allows).  :data:`METRICS` lists every metric with its meaning and whether less is better.
 
-Sources of thresholds and formulas (../shared/reference/ANCHORS.md, "Orthosis, interface and
+Sources of thresholds and formulas (docs/anchors.md, "Orthosis, interface and
 actuators" and "Rehabilitation limits"):
 
 * pressure thresholds :data:`CAPILLARY_CLOSING_PRESSURE_PA`, :data:`DISCOMFORT_PRESSURE_PA`,
