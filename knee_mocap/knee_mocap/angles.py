@@ -52,6 +52,13 @@ class KneeAngles:
     valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     valid_side: dict[str, np.ndarray] = field(default_factory=dict)
     hip_point: dict[str, str] = field(default_factory=dict)  # what served as the hip, per side
+    #: hip point in the contract's lab sagittal plane: (n, 2) columns x (along
+    #: :attr:`progression`), y (up), m; and its rate, m/s
+    hip_sagittal_m: dict[str, np.ndarray] = field(default_factory=dict)
+    hip_sagittal_m_s: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the contract's lab axes in the file's frame: rows x (direction of walking, horizontal),
+    #: y (up), z (right) -- ``lab_vector = progression @ file_vector``
+    progression: np.ndarray = field(default_factory=lambda: np.eye(3))
 
 
 def _vertical(rec: Recording) -> np.ndarray:
@@ -84,6 +91,23 @@ def sagittal_forward(markers: LabelDict, up: np.ndarray, n: int) -> np.ndarray:
         return fwd
     with np.errstate(invalid='ignore', divide='ignore'):
         return fwd / norm[:, None]
+
+
+def lab_axes(fwd: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The contract's lab axes (rows x forward, y up, z right) from per-frame forward directions.
+
+    The direction of walking is the mean of the frames' horizontal forward directions, fixed
+    for the recording (a turn within one file is not followed).
+    """
+    mean = np.nanmean(fwd, axis=0) if np.any(np.isfinite(fwd)) else np.zeros(3)
+    mean = mean - (mean @ up) * up
+    norm = float(np.linalg.norm(mean))
+    if not np.isfinite(norm) or norm < 1e-9:
+        mean = np.zeros(3)
+        mean[0 if up[0] == 0 else 1] = 1.0
+        norm = 1.0
+    x = mean / norm
+    return np.stack([x, up, np.cross(x, up)])
 
 
 def inclination(upper: np.ndarray, lower: np.ndarray, fwd: np.ndarray, up: np.ndarray
@@ -206,8 +230,9 @@ def compute_knee_angles(rec: Recording, method: str = 'pig',
         assert subj is not None
         limb = pig.reconstruct(mk, subj, sides if method == 'pig' else ())
 
+    axes = lab_axes(fwd, up)
     out = KneeAngles(time_s=rec.time_s.copy(), rate_hz=rec.rate_hz, sides=tuple(sides),
-                     method=method, hip_point=hip_src)
+                     method=method, hip_point=hip_src, progression=axes)
     valid_all = np.ones(n, dtype=bool)
     for side in sides:
         p = PREFIX[side]
@@ -233,6 +258,9 @@ def compute_knee_angles(rec: Recording, method: str = 'pig',
         out.thigh_rate_rad_s[side] = derivative(thigh, rec.rate_hz)
         out.thigh_acc_rad_s2[side] = derivative(out.thigh_rate_rad_s[side], rec.rate_hz)
         out.valid_side[side] = ok
+        hip_xy = np.stack([hip_pt @ axes[0], hip_pt @ axes[1]], axis=1)
+        out.hip_sagittal_m[side] = np.where(ok[:, None], hip_xy, np.nan)
+        out.hip_sagittal_m_s[side] = derivative(out.hip_sagittal_m[side], rec.rate_hz)
         valid_all &= ok
     out.valid = valid_all
     return out

@@ -102,12 +102,17 @@ class Streams:
         return float(self.time_s[-1] - self.time_s[0] + 1.0 / self.rate_hz)
 
 
-def _stream(sides: Sequence[str], flex: dict, flex_rate: dict, thigh: dict, thigh_rate: dict) -> Stream:
+def _stream(sides: Sequence[str], flex: dict, flex_rate: dict, thigh: dict, thigh_rate: dict,
+            hip: dict | None = None, hip_rate: dict | None = None) -> Stream:
     names, pos, vel = [], [], []
     for side in sides:
         names += [f'{side}_knee_flexion', f'{side}_thigh_inclination']
         pos += [flex[side], thigh[side]]
         vel += [flex_rate[side], thigh_rate[side]]
+        if hip is not None and hip_rate is not None:
+            names += [f'{side}_hip_x', f'{side}_hip_y']
+            pos += [hip[side][:, 0], hip[side][:, 1]]
+            vel += [hip_rate[side][:, 0], hip_rate[side][:, 1]]
     p = np.column_stack(pos)
     v = np.column_stack(vel)
     valid = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(v), axis=1)
@@ -160,7 +165,7 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
     ka = compute_knee_angles(rec, method=method, cutoff_hz=cutoff_hz, order=filter_order,
                              sides=tuple(sides))
     vicon = _stream(ka.sides, ka.flexion_rad, ka.flexion_rate_rad_s, ka.thigh_inclination_rad,
-                    ka.thigh_rate_rad_s)
+                    ka.thigh_rate_rad_s, ka.hip_sagittal_m, ka.hip_sagittal_m_s)
     vicon.valid &= ka.valid  # only the markers the knee angles use
     imu = None
     notes: list[str] = []

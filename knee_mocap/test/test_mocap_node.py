@@ -111,10 +111,17 @@ def test_streams_match_the_angle_core_and_the_stored_events(streams) -> None:
     ka = compute_knee_angles(rec, method='pig')
     assert bundled_recording().is_file()
     assert streams.time_s.size == 293 and streams.rate_hz == 100.0
-    assert streams.vicon.names == ['left_knee_flexion', 'left_thigh_inclination',
-                                   'right_knee_flexion', 'right_thigh_inclination']
+    assert streams.vicon.names == ['left_knee_flexion', 'left_thigh_inclination', 'left_hip_x', 'left_hip_y',
+                                   'right_knee_flexion', 'right_thigh_inclination', 'right_hip_x',
+                                   'right_hip_y']
     assert np.array_equal(streams.vicon.position[:, 0], ka.flexion_rad['left'])
-    assert np.array_equal(streams.vicon.velocity[:, 3], ka.thigh_rate_rad_s['right'])
+    assert np.array_equal(streams.vicon.velocity[:, 5], ka.thigh_rate_rad_s['right'])
+    # the hip centre in the lab's sagittal plane: about 0.87 m up, always moving forward, at a
+    # median 1.2 m/s (the trial's walking speed, from the marker positions themselves)
+    hip = streams.vicon.position[:, 2:4]
+    assert np.all((hip[:, 1] > 0.80) & (hip[:, 1] < 0.92))
+    assert np.median(streams.vicon.velocity[:, 2]) == pytest.approx(1.2, abs=0.1)
+    assert np.all(np.diff(hip[:, 0]) > 0)
     assert streams.vicon.valid.all() and streams.imu.valid.all()
     # the events are the ones stored in the C3D: three cycles a side (PROVENANCE.md)
     kinds = [json.loads(e)['event'] for _, e in streams.events]
