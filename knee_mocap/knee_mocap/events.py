@@ -28,15 +28,22 @@ SIDES = ('left', 'right')
 #: Plug-in Gait label prefix per side (``LKNE``, ``RKNE`` ...).
 SIDE_PREFIX = {'left': 'L', 'right': 'R'}
 EVENTS = ('heel_strike', 'toe_off')
+#: where an event comes from: force plates, marker trajectories, or stored in the file.
+EVENT_SOURCES = ('force', 'markers', 'file')
 
 
 @dataclass(frozen=True)
 class GaitEvent:
-    """A gait event: ``side`` 'left'/'right', ``event`` 'heel_strike'/'toe_off', time ``t`` s."""
+    """A gait event: ``side`` 'left'/'right', ``event`` 'heel_strike'/'toe_off', time ``t`` s.
+
+    ``source`` (optional, one of ``EVENT_SOURCES``) says where it comes from; it is not part of
+    the ``/mocap/events`` JSON (:meth:`as_dict`), which stays as the contract defines it.
+    """
 
     side: str
     event: str
     t: float
+    source: str | None = None
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:
@@ -44,6 +51,9 @@ class GaitEvent:
         if self.event not in EVENTS:
             raise ValueError("GaitEvent event must be 'heel_strike' or 'toe_off',"
                              f' got {self.event!r}')
+        if self.source is not None and self.source not in EVENT_SOURCES:
+            raise ValueError(f"GaitEvent source must be one of {', '.join(EVENT_SOURCES)},"
+                             f' got {self.source!r}')
 
     def as_dict(self) -> dict[str, object]:
         """The contract's JSON form for ``/mocap/events``."""
@@ -138,9 +148,11 @@ def detect_events(rec: Recording, cutoff_hz: float | None = None, order: int | N
                     j = k + int(np.argmax(seg))
                     if j == k + seg.size - 1:
                         continue  # no minimum inside the window: not a foot landing
-                    out.append(GaitEvent(side, kind, _extremum_time(rec, neg_vz, j)))
+                    out.append(GaitEvent(side, kind, _extremum_time(rec, neg_vz, j),
+                                              'markers'))
                 else:
-                    out.append(GaitEvent(side, kind, _extremum_time(rec, work, k)))
+                    out.append(GaitEvent(side, kind, _extremum_time(rec, work, k),
+                                              'markers'))
     out.sort(key=lambda e: e.t)
     return out
 

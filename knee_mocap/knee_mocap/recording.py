@@ -373,7 +373,7 @@ def _finish(raw: RawRecording, aliases: Mapping[str, str] | None, max_gap_s: flo
         kind = {'foot strike': 'heel_strike', 'heel strike': 'heel_strike', 'foot off': 'toe_off',
                 'toe off': 'toe_off'}.get(label)
         if side in ('left', 'right') and kind is not None:
-            events.append(GaitEvent(side, kind, float(ev.time_s - start_time)))
+            events.append(GaitEvent(side, kind, float(ev.time_s - start_time), 'file'))
     events.sort(key=lambda e: e.t)
     up = raw.up_axis if raw.up_axis is not None else 2
     lab = LabelDict(markers, alias_map, path=path, empty=tuple(empty))

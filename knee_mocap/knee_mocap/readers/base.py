@@ -15,6 +15,8 @@ def length_scale(unit: str, path: str | Path, where: str) -> float:
     from knee_mocap.errors import FormatError
 
     key = unit.strip().lower().replace('millimeters', 'mm').replace('meters', 'm')
+    # C3D character parameters are fixed-width: Peak Motus writes POINT:UNITS 'meters' cut to 4
+    key = {'mete': 'm', 'meter': 'm', 'metre': 'm', 'metres': 'm'}.get(key, key)
     if key not in LENGTH_SCALE_TO_M:
         raise FormatError(path, f"unknown length unit '{unit}'", field=where)
     return LENGTH_SCALE_TO_M[key]

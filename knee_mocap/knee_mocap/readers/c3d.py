@@ -67,8 +67,14 @@ def check_parameters(path: Path) -> None:
     (C3D user guide, "The parameter section"): name length 1..127 of printable characters; the
     int16 offset to the next record stays inside the section; group ids are unique; parameters
     have a data type of -1 (char), 1, 2 or 4 bytes and at most 7 dimensions; dimensions, data and
-    the description (length byte + text) fit before the next record; every parameter's group is
-    defined.  (A group's description length of 255 running past its record also crashed ezc3d.)
+    the description (length byte + text) fit before the next record.  (A group's description
+    length of 255 running past its record also crashed ezc3d.)
+
+    Two things valid files do, which ezc3d reads and this check therefore accepts: parameters of a
+    group that is never defined (c3d.org sample10 TYPE-2.C3D: MODEL_PARAMS in group 7; ezc3d
+    leaves them out, and so does this reader), and a parameter section longer than the block
+    count in its header says (sample15 FP1.C3D declares 3 blocks and fills the 5 up to the data
+    start, header word 9): the section is taken to run up to the data start when that is later.
     """
     import struct
 
@@ -79,6 +85,10 @@ def check_parameters(path: Path) -> None:
         if len(phead) < 4:
             raise FormatError(path, 'truncated: the parameter section is missing')
         n_blocks = phead[2]
+        end0 = '>' if phead[3] - 83 == 3 else '<'
+        data_start = struct.unpack(end0 + 'H', head[16:18])[0]
+        if data_start > head[0]:
+            n_blocks = max(n_blocks, data_start - head[0])
         fh.seek((head[0] - 1) * 512)
         sec = fh.read(max(n_blocks, 1) * 512)
     if phead[3] - 83 not in (1, 2, 3):
@@ -88,7 +98,6 @@ def check_parameters(path: Path) -> None:
     size = len(sec)
     pos = 4
     groups: dict[int, str] = {}
-    used: dict[int, str] = {}
     params: dict[tuple[int, str], tuple[int, bytes, bytes]] = {}  # (gid, name) -> type, dims, data
     while pos + 2 <= size:
         n = abs(struct.unpack('b', sec[pos:pos + 1])[0])
@@ -130,7 +139,6 @@ def check_parameters(path: Path) -> None:
                 count *= d
             desc_at = body + 2 + ndim + abs(typ) * count
             need = desc_at + 1 + (sec[desc_at] if desc_at < size else 0)
-            used[gid] = name.decode()
             params[(gid, name.decode().upper())] = (typ, dims, sec[body + 2 + ndim:desc_at])
         if need > nxt:
             raise FormatError(path, f"parameter '{name.decode()}': its data overruns the next"
@@ -138,10 +146,8 @@ def check_parameters(path: Path) -> None:
         if off == 0:
             break
         pos = nxt
-    missing = sorted(set(used) - set(groups))
-    if missing:
-        raise FormatError(path, f"parameter '{used[missing[0]]}' belongs to undefined group"
-                          f' {missing[0]}', field='parameters')
+    # parameters of an undefined group: structurally checked above, otherwise ignored (ezc3d too)
+    params = {key: val for key, val in params.items() if key[0] in groups}
     _check_semantics(path, end, head, groups, params)
 
 
