@@ -21,6 +21,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, str] = {
     'demo': 'knee_bringup.demo',
     'angles': 'knee_mocap.angles_cli',
+    'kinetics': 'knee_mocap.kinetics_cli',
     'kinematics': 'knee_model.kinematics_cli',
     'simulate': 'knee_orthosis_ctrl.simulate_cli',
     'launch': 'knee_bringup.launcher',
@@ -34,6 +35,7 @@ SUBCOMMANDS: dict[str, str] = {
 SUMMARIES: dict[str, str] = {
     'demo': 'run the whole ROS graph on the bundled walking recording, healthy and orthosis mode',
     'angles': 'marker or accelerometer recording -> knee angles CSV and gait events',
+    'kinetics': 'force plates + markers -> knee, ankle, hip moments and powers (inverse dynamics)',
     'kinematics': 'knee linkage kinematics sweep as CSV',
     'simulate': 'offline closed loop (mocap -> MPC -> plant, no DDS)',
     'launch': 'start the ROS graph as separate processes and record a bag',

@@ -1,7 +1,7 @@
 """``knee angles FILE --out DIR``: marker recording -> knee angles CSV, gait events, cycle plot.
 
 Writes ``DIR/angles.csv`` (``time_s``, then per side found ``<side>_knee_flexion_deg``,
-``<side>_thigh_inclination_deg``), ``DIR/events.csv`` (``side, event, time_s``) and
+``<side>_thigh_inclination_deg``), ``DIR/events.csv`` (``side, event, time_s, source``) and
 ``DIR/knee_angle_cycle.png`` (knee flexion against the gait cycle, mean +- SD over full cycles,
 one panel per side).  Frames inside over-long gaps are left out (blank cells; rows with no side
 valid are dropped).  An existing non-empty ``DIR`` is refused (the contract: never overwrite).
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from knee_mocap.angles import METHODS, KneeAngles, available_sides, compute_knee_angles
-from knee_mocap.events import GaitEvent, detect_events, full_cycles, normalise_cycles
+from knee_mocap.events import EVENT_SOURCES, GaitEvent, detect_events, full_cycles, normalise_cycles
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
 from knee_mocap.recording import (DEFAULT_MAX_GAP_S, FORMATS, Recording, load_aliases,
                                   load_marker_index, load_recording)
@@ -102,12 +102,14 @@ def write_angles_csv(path: Path, ka: KneeAngles) -> int:
     return rows
 
 
-def write_events_csv(path: Path, events: list[GaitEvent]) -> None:
+def write_events_csv(path: Path, events: list[GaitEvent], source: str = '') -> None:
+    """Write events.csv: ``side, event, time_s, source`` (``force`` / ``markers`` / ``file``;
+    an event without its own source gets ``source``)."""
     with open(path, 'w', newline='', encoding='utf-8') as fh:
         w = csv.writer(fh)
-        w.writerow(['side', 'event', 'time_s'])
+        w.writerow(['side', 'event', 'time_s', 'source'])
         for e in sorted(events, key=lambda e: e.t):
-            w.writerow([e.side, e.event, f'{e.t:.6f}'])
+            w.writerow([e.side, e.event, f'{e.t:.6f}', e.source or source])
 
 
 def plot_cycles(path: Path, ka: KneeAngles, events: list[GaitEvent], title: str
@@ -220,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     events, source = _events(rec, args.events)
     _prepare_out(args.out)
     rows = write_angles_csv(args.out / 'angles.csv', ka)
-    write_events_csv(args.out / 'events.csv', events)
+    write_events_csv(args.out / 'events.csv', events, source if source in EVENT_SOURCES else '')
     counts = plot_cycles(args.out / 'knee_angle_cycle.png', ka, events,
                          f'{rec.path.name}: {method}, {args.order}th-order {args.cutoff_hz:g} Hz')
     long_gaps = [g for g in rec.gaps if not g.filled]

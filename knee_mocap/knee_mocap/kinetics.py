@@ -32,16 +32,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from knee_mocap.accel import STANDARD_GRAVITY_M_S2
+from knee_mocap.events import SIDE_PREFIX, SIDES, GaitEvent
 from knee_mocap.filters import derivative, lowpass
 from knee_mocap.pig import Frames, LowerLimb
 
-__all__ = ['JOINTS', 'PIG_SEGMENTS', 'GroundLoad', 'JointKinetics', 'SegmentParameters',
-           'angular_velocity', 'foot_frame', 'inverse_dynamics', 'segment_wrench']
+if TYPE_CHECKING:
+    from knee_mocap.forceplate import FootLoads
+    from knee_mocap.recording import Recording
+    from knee_mocap.subject import SubjectMeasurements
+
+__all__ = ['JOINTS', 'PIG_POINT_RATE_METHOD', 'PIG_SEGMENTS', 'GroundLoad', 'JointKinetics',
+           'RecordingKinetics', 'SegmentParameters', 'angular_velocity', 'compute_kinetics',
+           'foot_frame', 'inverse_dynamics', 'segment_wrench']
 
 #: The joints, distal first, each with its distal segment's name.
 JOINTS: tuple[str, ...] = ('ankle', 'knee', 'hip')
@@ -62,6 +69,20 @@ PIG_SEGMENTS: dict[str, SegmentParameters] = {
     'shank': SegmentParameters(0.0465, 0.433, 0.528),
     'thigh': SegmentParameters(0.1000, 0.433, 0.540),
 }
+
+#: How the plate signal is brought to the point rate for Plug-in Gait's kinetics: the analog
+#: samples centred on each frame's instant (knee_mocap.forceplate; it reproduces Vicon's
+#: ``<side>GroundReactionForce`` on tests/data/vicon-pig-walk to 1e-5 N).
+PIG_POINT_RATE_METHOD = 'centred'
+
+#: Frames left undefined at each end of a recording: the second derivative there comes from
+#: one-sided differences (Plug-in Gait leaves the first and last four frames out).
+EDGE_FRAMES = 2
+
+
+class NoForcePlatesError(ValueError):
+    """The recording holds no ground reactions, so no kinetics (one line, naming the file)."""
+
 
 #: Gravity in a z-up lab (m/s^2).
 _GRAVITY_UP_M_S2 = STANDARD_GRAVITY_M_S2
@@ -227,3 +248,142 @@ def inverse_dynamics(limb: LowerLimb, toe: Mapping[str, np.ndarray],
         f_a, m_a = wrenches['ankle']
         out.ankle_wrench_shank[side] = (_to_local(tibia.axes, -f_a), _to_local(tibia.axes, -m_a))
     return out
+
+
+# ----------------------------------------------------------------------------- a recording
+@dataclass
+class RecordingKinetics:
+    """Inverse dynamics of a recording with the ground loads it used.
+
+    ``valid[side]`` (n,): frames whose loads are defined -- the markers are there, the frame is
+    not in a stance left out by the force-plate layer (a foot partly off a plate, both feet on
+    one plate, ...; ``feet.exclusions`` says which and why), not in a stance off the plates
+    (:func:`unmeasured_stance`) and not one of the :data:`EDGE_FRAMES` at either end.  Outputs
+    are NaN elsewhere.
+    """
+
+    joints: JointKinetics
+    feet: FootLoads
+    valid: dict[str, np.ndarray]
+    lab_axes: np.ndarray          # rows: the contract's lab x (walking), y (up), z (right)
+
+
+def compute_kinetics(rec: Recording, subject: SubjectMeasurements | None = None,
+                     sides: tuple[str, ...] | None = None,
+                     point_rate_method: str = PIG_POINT_RATE_METHOD,
+                     cutoff_hz: float | None = None, threshold_n: float | None = None
+                     ) -> RecordingKinetics:
+    """Ground reactions per foot and ankle/knee/hip loads for a Plug-in Gait recording.
+
+    ``subject``: the measurements (default: the C3D's PROCESSING values); the body mass is
+    required.  ``cutoff_hz``: one zero-phase low-pass for markers and forces (default none, as
+    Plug-in Gait on trajectories Nexus has already filtered).  Raises
+    :class:`knee_mocap.errors.SubjectError` / ``MarkerError`` (one line, naming what is missing)
+    and :class:`NoForcePlatesError` when the file has no force plates.
+    """
+    from knee_mocap.angles import lab_axes, resolve_subject, sagittal_forward
+    from knee_mocap.errors import MarkerError, SubjectError
+    from knee_mocap.forceplate import assign_feet, load_ground_reactions
+    from knee_mocap.pig import reconstruct, required_markers
+
+    grf = load_ground_reactions(rec, **({} if threshold_n is None else {'threshold_n': threshold_n}))
+    if grf.empty:
+        raise NoForcePlatesError(f'{grf.message or f"no force plates in {rec.path}"}: kinetics needs'
+                                 ' ground reactions (C3D FORCE_PLATFORM, a Nexus CSV Devices'
+                                 ' section or an OpenSim external-loads .mot)')
+    subj = resolve_subject(rec, subject)
+    mass = subj.body_mass_kg
+    if mass is None or not (np.isfinite(mass) and mass > 0):
+        raise SubjectError(f'{rec.path}: kinetics needs the body mass (PROCESSING:Bodymass or'
+                           " 'body_mass_kg' in the --subject file)")
+    if sides is None:
+        sides = tuple(s for s in SIDES if all(m in rec.markers for m in
+                                              required_markers(s) + (SIDE_PREFIX[s] + 'TOE',)))
+        if not sides:
+            raise MarkerError(rec.path, 'no side has the markers kinetics needs (Plug-in Gait'
+                              ' KNE, THI, TIB, ANK, TOE with prefix L/R)', marker='LTOE')
+    names = {'LASI', 'RASI'} | ({'SACR'} if 'SACR' in rec.markers else {'LPSI', 'RPSI'})
+    for side in sides:
+        names |= set(required_markers(side)) | {SIDE_PREFIX[side] + 'TOE'}
+    markers = {m: (lowpass(rec.markers[m], rec.rate_hz, cutoff_hz) if cutoff_hz
+                   else np.asarray(rec.markers[m])) for m in sorted(names)}
+    limb = reconstruct(markers, subj, sides)
+    up = np.zeros(3)
+    up[rec.up_axis] = 1.0
+    axes = lab_axes(sagittal_forward(rec.markers, up, rec.n_frames), up)
+    feet = assign_feet(rec, grf, method=point_rate_method, cutoff_hz=cutoff_hz,
+                       threshold_n=threshold_n)
+    ground: dict[str, _Load] = {}
+    for side in sides:
+        load = feet[side]
+        stance = load.in_stance[:, None]
+        ground[side] = _Load(force_n=np.where(stance, np.nan_to_num(load.force_n), 0.0),
+                             cop_m=np.where(stance, load.cop_m, np.nan),
+                             free_moment_nm=np.where(stance, np.nan_to_num(load.free_moment_nm),
+                                                     0.0))
+    toe = {s: markers[SIDE_PREFIX[s] + 'TOE'] for s in sides}
+    joints = inverse_dynamics(limb, toe, ground, float(mass), rec.rate_hz, rec.time_s, up)
+    valid: dict[str, np.ndarray] = {}
+    edge = np.zeros(rec.n_frames, dtype=bool)
+    edge[EDGE_FRAMES:rec.n_frames - EDGE_FRAMES] = True
+    gait = list(rec.events) if rec.events else _detected_events(rec)
+    for side in sides:
+        ok = ~feet[side].excluded & edge & ~unmeasured_stance(gait, side, rec.time_s,
+                                                              feet[side].in_stance)
+        ok &= np.all(np.isfinite(joints.moment_nm_per_kg[side]['hip']), axis=1)
+        ok &= np.all(np.isfinite(joints.moment_nm_per_kg[side]['ankle']), axis=1)
+        valid[side] = ok
+        for table in (joints.moment_nm_per_kg[side], joints.force_n[side]):
+            for joint in JOINTS:
+                table[joint] = np.where(ok[:, None], table[joint], np.nan)
+        for joint in JOINTS:
+            joints.power_w_per_kg[side][joint] = np.where(ok, joints.power_w_per_kg[side][joint],
+                                                          np.nan)
+        f, m = joints.ankle_wrench_shank[side]
+        joints.ankle_wrench_shank[side] = (np.where(ok[:, None], f, np.nan),
+                                           np.where(ok[:, None], m, np.nan))
+    return RecordingKinetics(joints=joints, feet=feet, valid=valid, lab_axes=axes)
+
+
+def _detected_events(rec: Recording) -> list[GaitEvent]:
+    from knee_mocap.events import detect_events
+
+    try:
+        return detect_events(rec)
+    except ValueError:
+        return []
+
+
+def unmeasured_stance(events: list[GaitEvent], side: str, time_s: np.ndarray,
+                      in_stance: np.ndarray, tolerance_frames: int = 3) -> np.ndarray:
+    """Frames where the gait events put ``side`` in stance but no plate measured the foot.
+
+    Stance runs from a heel strike to the next toe off of that side (from the start of the
+    data to a first toe off), less ``tolerance_frames`` at each end (at heel strike and toe off
+    the load is near zero, and the file's events and the force threshold differ by a frame or
+    two); a frame within ``tolerance_frames`` of a measured contact counts as measured.  In the
+    frames returned the ground load is unknown, so the joint loads are too.
+    """
+    n = time_s.size
+    stance = np.zeros(n, dtype=bool)
+    dt = tolerance_frames * (float(time_s[1] - time_s[0]) if n > 1 else 0.0)
+    ev = sorted((e.t, e.event) for e in events if e.side == side)
+    start: float | None = float(time_s[0]) - dt if ev and ev[0][1] == 'toe_off' else None
+    for t, kind in ev:
+        if kind == 'heel_strike':
+            start = t
+        elif start is not None:
+            stance |= (time_s > start + dt) & (time_s < t - dt)
+            start = None
+    if start is not None:
+        stance |= time_s > start + dt
+    measured = np.convolve(in_stance.astype(float), np.ones(2 * tolerance_frames + 1),
+                           mode='same') > 0
+    return stance & ~measured
+
+
+@dataclass
+class _Load:
+    force_n: np.ndarray
+    cop_m: np.ndarray
+    free_moment_nm: np.ndarray

@@ -47,8 +47,9 @@ def test_walk_pig_outputs(tmp_path: Path) -> None:
         ours = np.array([float(r[f'{side}_knee_flexion_deg']) for r in rows])
         assert np.sqrt(np.mean((ours - rec.model_outputs[label][:, 0]) ** 2)) < 1.0
     events = _read(out / 'events.csv')
-    assert list(events[0]) == ['side', 'event', 'time_s']
+    assert list(events[0]) == ['side', 'event', 'time_s', 'source']
     assert len(events) == 12  # the file's events (default --events auto)
+    assert {e['source'] for e in events} == {'file'}
     assert {e['event'] for e in events} == {'heel_strike', 'toe_off'}
     png = (out / 'knee_angle_cycle.png').read_bytes()
     assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 10_000
@@ -64,6 +65,7 @@ def test_three_point_and_marker_events(tmp_path: Path) -> None:
     assert len(events) >= 6
     times = [float(e['time_s']) for e in events]
     assert times == sorted(times)
+    assert {e['source'] for e in events} == {'markers'}
 
 
 def test_refuses_non_empty_out(tmp_path: Path) -> None:
