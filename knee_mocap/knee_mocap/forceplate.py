@@ -85,6 +85,10 @@ DEFAULT_OUTLINE_MARGIN_M: float = 0.0
 SATURATION_RUN: int = 5
 #: a foot marker faster than this (m/s) is in the air, not on a plate.
 DEFAULT_MAX_FOOT_SPEED_M_S: float = 1.5
+#: a foot marker higher than this above a plate (m) is not standing on it.
+DEFAULT_MAX_FOOT_HEIGHT_M: float = 0.12
+#: plates without outline: the COP must be this close (m) to a foot's heel-toe segment.
+DEFAULT_COP_FOOT_DISTANCE_M: float = 0.1
 #: foot markers used for the assignment, per side: heel and toe.
 FOOT_MARKERS: tuple[str, ...] = ('HEE', 'TOE')
 #: where an assignment or event comes from.
@@ -188,7 +192,8 @@ class PlateData:
     @property
     def vertical_n(self) -> np.ndarray:
         """(n,) force component along the plate's upward normal."""
-        return np.asarray(self.force_n @ self.normal)
+        with np.errstate(invalid='ignore', over='ignore'):
+            return np.asarray(self.force_n @ self.normal)
 
 
 @dataclass
@@ -303,13 +308,13 @@ def cop_and_free_moment(force_n: np.ndarray, moment_nm: np.ndarray, ref_m: np.nd
     M = r x F + T n, so r = n x M / (n . F) and T n = ((M - r x F) . n) n.  Returns
     ``(cop (n,3), free_moment (n,3), loaded (n,))``; NaN where ``F . n <= threshold_n``.
     """
-    fn = force_n @ normal
-    with np.errstate(invalid='ignore'):
+    with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
+        fn = force_n @ normal
         loaded = fn > threshold_n
-    safe = np.where(loaded, fn, np.nan)
-    r = np.cross(normal, moment_nm) / safe[:, None]
-    cop = ref_m + r
-    t = np.sum((moment_nm - np.cross(r, force_n)) * normal, axis=1)
+        safe = np.where(loaded, fn, np.nan)
+        r = np.cross(normal, moment_nm) / safe[:, None]
+        cop = ref_m + r
+        t = np.sum((moment_nm - np.cross(r, force_n)) * normal, axis=1)
     return cop, t[:, None] * normal, loaded
 
 
@@ -334,8 +339,8 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def _normalise_direction(p: PlateData, threshold_n: float, notes: list[str]) -> PlateData:
     """Negate a plate whose loaded vertical force points down (the force on the plate)."""
-    fn = p.force_n @ p.normal
-    with np.errstate(invalid='ignore'):
+    with np.errstate(invalid='ignore', over='ignore'):
+        fn = p.force_n @ p.normal
         big = np.abs(fn) > threshold_n
     if big.any() and np.nanmedian(fn[big]) < 0:
         notes.append(f'force plate {p.number}: the file gives the force applied to the plate;'
@@ -907,12 +912,15 @@ class FootLoads:
 
 
 def _foot_inside(rec: Recording, geom: PlateGeometry, side: str, margin_m: float,
-                 max_speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 max_speed: float, max_height: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per frame for one foot: (on the plate, heel and toe inside, heel and toe present).
 
-    *On the plate*: a foot marker inside the outline and slower than ``max_speed`` (a foot
-    swinging over a loaded plate moves at 3-4 m/s on tests/data/vicon-pig-walk, the standing
-    foot's slower marker at under 0.5 m/s).  *Inside*: projected on the plate plane only.
+    *On the plate*: a foot marker inside the outline, slower than ``max_speed`` and at most
+    ``max_height`` above the plate surface (a foot swinging over a loaded plate moves at 3-4 m/s
+    on tests/data/vicon-pig-walk, the standing foot's slower marker at under 0.5 m/s and its toe
+    marker under 0.1 m; on stairs a foot one step up projects onto the plate below).  *Inside*:
+    projected on the plate plane only.
     """
     n = rec.n_frames
     ins = []
@@ -927,11 +935,45 @@ def _foot_inside(rec: Recording, geom: PlateGeometry, side: str, margin_m: float
         ins.append(geom.inside(xyz, margin_m))
         speed = np.linalg.norm(np.gradient(xyz, axis=0), axis=1) * rec.rate_hz if n > 1 \
             else np.zeros(n)
+        up = -geom.rotation[:, 2] if geom.rotation[rec.up_axis, 2] < 0 else geom.rotation[:, 2]
+        height = (xyz - geom.centre_m) @ up
         with np.errstate(invalid='ignore'):
-            slow.append(speed < max_speed)
+            slow.append((speed < max_speed) & (height < max_height) & (height > -max_height))
     stack = np.stack(ins)
     on = np.asarray((stack & np.stack(slow)).any(axis=0))
     return on, np.asarray(stack.all(axis=0)), present
+
+
+def _foot_at_cop(rec: Recording, p: PlateData, side: str, max_dist: float, max_speed: float,
+                 max_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """As :func:`_foot_inside` for a plate without outline: the foot is on the load when the COP
+    is within ``max_dist`` (horizontally) of its heel-toe segment and the foot is slow and low."""
+    n = rec.n_frames
+    names = [SIDE_PREFIX[side] + m for m in FOOT_MARKERS]
+    if not all(m in rec.markers for m in names):
+        return np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+    hee, toe = (np.asarray(rec.markers[m]) for m in names)
+    up = p.normal
+    present = np.all(np.isfinite(hee), axis=1) & np.all(np.isfinite(toe), axis=1)
+    cop = p.cop_m[:n] if p.cop_m.shape[0] >= n else np.vstack(
+        [p.cop_m, np.full((n - p.cop_m.shape[0], 3), np.nan)])
+
+    def flat(v: np.ndarray) -> np.ndarray:
+        return v - np.outer(v @ up, up)
+
+    seg = flat(toe - hee)
+    rel = flat(cop - hee)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        u = np.clip(np.sum(rel * seg, axis=1) / np.sum(seg * seg, axis=1), 0.0, 1.0)
+        dist = np.linalg.norm(rel - u[:, None] * seg, axis=1)
+        slow = np.zeros(n, bool)
+        for xyz in (hee, toe):
+            speed = np.linalg.norm(np.gradient(xyz, axis=0), axis=1) * rec.rate_hz if n > 1 \
+                else np.zeros(n)
+            height = (xyz - cop) @ up
+            slow |= (speed < max_speed) & (np.abs(height) < max_height)
+        near = (dist < max_dist) & slow
+    return near, near, present
 
 
 def _crossing_time(vertical: np.ndarray, rate_hz: float, guess: int, rising: bool,
@@ -957,7 +999,8 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                 method: str = DEFAULT_POINT_RATE_METHOD, cutoff_hz: float | None = None,
                 threshold_n: float | None = None, min_contact_s: float = DEFAULT_MIN_CONTACT_S,
                 outline_margin_m: float = DEFAULT_OUTLINE_MARGIN_M,
-                max_foot_speed_m_s: float = DEFAULT_MAX_FOOT_SPEED_M_S) -> FootLoads:
+                max_foot_speed_m_s: float = DEFAULT_MAX_FOOT_SPEED_M_S,
+                max_foot_height_m: float = DEFAULT_MAX_FOOT_HEIGHT_M) -> FootLoads:
     """Per-foot ground reactions of ``rec`` at its point rate; see the module docstring.
 
     ``grf``: from :func:`load_ground_reactions` (loaded from ``rec`` when None), at the analog
@@ -1001,37 +1044,44 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
         # a contact: a run of frames loaded or not known (invalid) on this plate; an invalid
         # frame could hide a load, so it joins the run and makes it excluded
         for a, b in _runs(p.loaded | ~p.valid):
-            def exclude(reason: str, side: str | None, at: int | None = None) -> None:
+            def exclude(reason: str, side: str | None, at: int | None = None,
+                        mark: bool = True) -> None:
                 ex = Exclusion(p.number, a, b, reason, side, rec.frame_number(
                     a if at is None else at))
                 exclusions.append(ex)
                 contacts.append(Contact(p.number, a, b, None, reason))
-                for s in (SIDES if side is None else (side,)):
+                for s in ((SIDES if side is None else (side,)) if mark else ()):
                     bad_frames[s][a:b] = True
 
+            if p.side is None and p.geometry is None:  # no outline: the COP's foot
+                info = {s: _foot_at_cop(rec, p, s, DEFAULT_COP_FOOT_DISTANCE_M,
+                                        max_foot_speed_m_s, max_foot_height_m) for s in SIDES}
+            elif p.side is None and p.geometry is not None:
+                info = {s: _foot_inside(rec, p.geometry, s, outline_margin_m, max_foot_speed_m_s,
+                                        max_foot_height_m) for s in SIDES}
+            else:
+                info = {}
+            cands = [s for s in SIDES if s in info and info[s][0][a:b].any()]
             if not p.valid[a:b].all():
                 at = a + int(np.flatnonzero(~p.valid[a:b])[0])
                 why = '; '.join(i.reason for i in plate_issue.get(p.number, [])
                                 if i.start < b and i.stop > a) or 'no valid force data'
-                exclude(why, p.side, at)
+                # the foot standing there, where the markers tell, else both feet
+                who = p.side if p.side is not None else (cands[0] if len(cands) == 1 else None)
+                exclude(why, who, at)
                 continue
-            if b - a < min_len:
-                exclude(f'loaded for {b - a} frame(s) only (< {min_contact_s:g} s)', None)
+            if b - a < min_len:  # a brief touch or noise at the threshold: not a stance
+                exclude(f'loaded for {b - a} frame(s) only (< {min_contact_s:g} s)', None,
+                        mark=False)
                 continue
             if p.side is not None:  # the file says which foot
                 accepted[p.side].append((p, a, b))
                 contacts.append(Contact(p.number, a, b, p.side, 'file'))
                 continue
-            if p.geometry is None:
-                exclude('no plate outline to tell the foot by', None)
-                continue
-            info = {s: _foot_inside(rec, p.geometry, s, outline_margin_m, max_foot_speed_m_s)
-                    for s in SIDES}
             any_l, any_r = info['left'][0][a:b], info['right'][0][a:b]
             if (any_l & any_r).any():
                 exclude('both feet on the plate', None, a + int(np.flatnonzero(any_l & any_r)[0]))
                 continue
-            cands = [s for s in SIDES if info[s][0][a:b].any()]
             if len(cands) == 2:
                 exclude('both feet on the plate, one after the other', None)
                 continue
@@ -1046,7 +1096,8 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                         a + int(np.flatnonzero(~present)[0]))
                 continue
             if not all_in.all():
-                exclude('foot partly off the plate (heel or toe marker outside the outline)',
+                exclude('foot partly off the plate (heel or toe marker outside the outline)'
+                        if p.geometry is not None else 'the COP leaves the foot (heel-toe line)',
                         side, a + int(np.flatnonzero(~all_in)[0]))
                 continue
             accepted[side].append((p, a, b))

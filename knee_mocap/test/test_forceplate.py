@@ -350,3 +350,166 @@ def test_non_integer_rate_ratio(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match='not an integer multiple') as err:
         load_ground_reactions(out)
     assert "field 'ANALOG:RATE'" in str(err.value) and '\n' not in str(err.value)
+
+
+def _nexus_csv_with_devices(tmp_path: Path) -> Path:
+    """PiG_Motion3_FF's markers and its 3 plates as a Nexus CSV export: a 'Devices' section with
+    '<plate> - Force' (Fx Fy Fz N), '- Moment' (N.mm), '- CoP' (Cx Cy Cz mm) at 1 kHz, written as
+    the force ON the plate (the sign Nexus exports), COP blank where unloaded."""
+    from knee_mocap.readers.nexus_csv import write_nexus_csv
+
+    rec = load_recording(PIG_WALK)
+    grf = load_ground_reactions(rec)
+    markers = {m: rec.markers[m] for m in ('LASI', 'RASI', 'LPSI', 'RPSI', 'LHEE', 'LTOE',
+                                           'RHEE', 'RTOE', 'LANK', 'RANK')}
+    traj = tmp_path / 'traj.csv'
+    write_nexus_csv(traj, markers, rec.rate_hz, first_frame=rec.first_frame)
+    names = [f'Imported AMTI OR6 Series Force Plate #{p.number}' for p in grf.plates]
+    width = 2 + 9 * len(names)
+    lines = ['Devices' + ',' * (width - 1), '1000' + ',' * (width - 1),
+             ',,' + ','.join(f'{n} - Force,,,{n} - Moment,,,{n} - CoP,,' for n in names),
+             'Frame,Sub Frame,' + ','.join('Fx,Fy,Fz,Mx,My,Mz,Cx,Cy,Cz' for _ in names),
+             ',,' + ','.join('N,N,N,N.mm,N.mm,N.mm,mm,mm,mm' for _ in names)]
+    n = grf.plates[0].n_samples
+    for i in range(n):
+        cells = [str(rec.first_frame + i // 10), str(i % 10)]
+        for p in grf.plates:
+            f = np.nan_to_num(-p.force_n[i])
+            cop = p.cop_m[i] * 1000.0
+            cells += [f'{v:.4f}' for v in f] + ['0', '0', '0']
+            cells += ['' if not np.isfinite(v) else f'{v:.4f}' for v in cop]
+        lines.append(','.join(cells))
+    lines.append(',' * (width - 1))
+    out = tmp_path / 'nexus_devices.csv'
+    out.write_text('\n'.join(lines) + '\n' + traj.read_text(), encoding='utf-8')
+    return out
+
+
+def test_nexus_csv_devices(tmp_path: Path) -> None:
+    """Nexus CSV force plates: the sign is turned to the reaction, feet assigned by the COP under
+    the heel-toe line (no outline in the file), per-foot force equal to the C3D path within 0.01 N
+    and COP within 0.1 mm; free moment undefined (NaN) as the file gives no moment point."""
+    path = _nexus_csv_with_devices(tmp_path)
+    rec = load_recording(path)
+    grf = load_ground_reactions(rec)
+    assert grf.source == 'nexus_csv' and len(grf.plates) == 3
+    assert all(p.negated and p.geometry is None for p in grf.plates)
+    feet = assign_feet(rec, grf, method='centred')
+    ref = assign_feet(load_recording(PIG_WALK), method='centred')
+    assert [(c.plate, c.side) for c in feet.contacts] == [(1, 'left'), (2, 'right'), (3, 'left')]
+    for side in ('left', 'right'):
+        a, b = feet[side], ref[side]
+        assert np.array_equal(a.in_stance, b.in_stance)
+        st = a.in_stance
+        np.testing.assert_allclose(a.force_n[st], b.force_n[st], atol=0.01)
+        # the COP: where no centred-window sample is under the threshold (the CSV has no COP
+        # there, so those samples' moments are missing; at the contact's first/last frames)
+        firm = st & (b.force_n[:, 2] > 100.0)
+        np.testing.assert_allclose(a.cop_m[firm], b.cop_m[firm], atol=1e-4)
+        assert np.isnan(a.free_moment_nm[st]).all()
+    assert len(feet.events) == 6
+
+
+def test_opensim_mot() -> None:
+    """grf_walk.mot (Rajagopal): two loads named by side (ground_force_r_*, ground_force_l_*),
+    2 kHz, y up; with the walk's TRC (100 Hz) the sides come from the file; COP = the file's p
+    within 1e-9 m where loaded, free moment = its vertical torque."""
+    from knee_mocap.forceplate import load_mot_plates
+
+    mot = DATA / 'opensim-rajagopal-walk' / 'ExpData' / 'grf_walk.mot'
+    grf = load_mot_plates(mot)
+    assert grf.up_axis == 1 and abs(grf.rate_hz - 2000.0) < 1e-6
+    assert [p.side for p in grf.plates] == ['right', 'left']
+    raw = np.loadtxt(mot, skiprows=7)
+    pr = grf.plates[0]
+    ld = pr.loaded
+    np.testing.assert_allclose(pr.cop_m[ld], raw[ld, 4:7], atol=1e-9)
+    np.testing.assert_allclose(pr.free_moment_nm[ld, 1], raw[ld, 8], atol=1e-9)
+    np.testing.assert_allclose(pr.force_n[ld], raw[ld, 1:4], atol=1e-9)
+    rec = load_recording(DATA / 'opensim-rajagopal-walk' / 'ExpData' / 'motion_capture_walk.trc')
+    grf.point_rate_hz = rec.rate_hz
+    feet = assign_feet(rec, grf)
+    assert {c.reason for c in feet.contacts} == {'file'}
+    assert feet['right'].in_stance.sum() > 100 and feet['left'].in_stance.any()
+    assert np.nanmax(feet['right'].force_n[:, 1]) > 900
+
+
+def test_stairs_excluded_not_used() -> None:
+    """Movement_trial.c3d (stair descent, 4 plates on 0.23 m treads): the feet overhang the
+    treads, so every stance there is reported (plate, frames, reason) and left out."""
+    from conftest import STAIRS_C3D
+
+    rec = load_recording(STAIRS_C3D)
+    feet = assign_feet(rec)
+    stances = [e for e in feet.exclusions if 'only' not in e.reason]  # not brief touches
+    assert {e.plate for e in stances} >= {2, 3, 4}
+    for e in feet.exclusions:
+        assert e.frame is not None and e.reason and '\n' not in e.message()
+    for e in stances:
+        side = (e.side,) if e.side else ('left', 'right')
+        for s in side:
+            assert feet[s].excluded[e.start:e.stop].all()
+            assert not feet[s].in_stance[e.start:e.stop].any()
+            assert np.isnan(feet[s].force_n[e.start:e.stop]).all()
+
+
+def _pig_with(tmp_path: Path, edit) -> Path:
+    c = ezc3d.c3d(str(PIG_WALK))
+    edit(c)
+    out = tmp_path / 'edited.c3d'
+    c.write(str(out))
+    return out
+
+
+def test_saturated_channel_reported(tmp_path: Path) -> None:
+    """Plate 2's Fz clipped flat at its extreme for 40 ms of the right stance: reported with the
+    plate and channel, that stance left out (NaN), the other plates used."""
+    def clip(c):
+        a = np.asarray(c['data']['analogs']).copy()
+        fz = a[0, 8]  # Fz2
+        lo = np.min(fz)
+        k = int(np.argmin(fz))
+        a[0, 8, k - 20:k + 20] = lo
+        c['data']['analogs'] = a
+    rec = load_recording(PIG_WALK)
+    grf = load_ground_reactions(_pig_with(tmp_path, clip))
+    assert any(i.plate == 2 and 'channel 9 saturated' in i.reason for i in grf.issues)
+    feet = assign_feet(rec, grf)
+    ex = [e for e in feet.exclusions if e.plate == 2]
+    assert ex and 'saturated' in ex[0].reason
+    assert not feet['right'].in_stance.any() and feet['right'].excluded.any()
+    assert feet['left'].in_stance.sum() > 120
+
+
+def test_nan_samples_and_singular_calibration(tmp_path: Path) -> None:
+    """NaN analog samples on a plate: that stance is left out with 'not finite'; a TYPE-4 plate
+    with an all-zero CAL_MATRIX: reported as singular, never a load of zero."""
+    def nan(c):
+        a = np.asarray(c['data']['analogs']).copy()
+        a[0, 2, 900:905] = np.nan  # Fz1 during the first left stance
+        c['data']['analogs'] = a
+    rec = load_recording(PIG_WALK)
+    feet = assign_feet(rec, load_ground_reactions(_pig_with(tmp_path, nan)))
+    assert [e.plate for e in feet.exclusions] == [1]
+    assert 'not finite' in feet.exclusions[0].reason
+    c = ezc3d.c3d(str(SAMPLE10 / 'TYPE-4.C3D'))
+    c['parameters']['FORCE_PLATFORM']['CAL_MATRIX']['value'] = np.zeros((6, 6, 1))
+    out = tmp_path / 'zero_cal.c3d'
+    c.write(str(out))
+    grf = load_ground_reactions(out)
+    assert any('singular' in i.reason for i in grf.issues)
+    assert not grf.plates[0].valid.any() and np.isnan(grf.plates[0].force_n).all()
+
+
+def test_cop_outside_plate_reported(tmp_path: Path) -> None:
+    """Plate 1's moment channels 5 times too large (a wrong ANALOG:SCALE): the COP falls off the
+    plate: reported with plate and frame, that stance left out."""
+    def scale(c):
+        a = np.asarray(c['data']['analogs']).copy()
+        a[0, 3:5] *= 5.0  # Mx1, My1
+        c['data']['analogs'] = a
+    grf = load_ground_reactions(_pig_with(tmp_path, scale))
+    (iss,) = [i for i in grf.issues if i.plate == 1]
+    assert 'COP outside' in iss.reason and iss.frame is not None
+    feet = assign_feet(load_recording(PIG_WALK), grf)
+    assert [(e.plate, e.side) for e in feet.exclusions] == [(1, 'left')]

@@ -122,3 +122,76 @@ def test_mutated_file(tmp_path: Path, samples: dict[str, bytes], fmt: str, kind:
         assert msg and '\n' not in msg, repr(msg)
         if not isinstance(exc, OSError):
             assert 'mutant' in msg  # the message names the file
+
+
+# ----------------------------------------------------------------------------- force plates
+#: (group, parameter) pairs whose values the force-plate fuzz overwrites in PiG_Motion3_FF.c3d
+FP_PARAMS = [('FORCE_PLATFORM', n) for n in ('USED', 'TYPE', 'CHANNEL', 'CORNERS', 'ORIGIN',
+                                             'ZERO')] + \
+    [('ANALOG', n) for n in ('SCALE', 'OFFSET', 'GEN_SCALE', 'RATE', 'USED')] + [('POINT', 'RATE')]
+FP_VALUES_INT = [0, -1, 1, 2, 3, 4, 5, 7, 21, 99, 255, 32767, -32768]
+FP_VALUES_FLOAT = [0.0, -0.0, 1e-30, -1e30, 1e30, float('nan'), float('inf'), -float('inf'), 1.0,
+                   1050.0, -500.0]
+
+
+def mutate_force_plates(data: bytes, rng: random.Random) -> bytes:
+    """Overwrite 1-3 values of force-plate / analog parameters, or a run of analog samples."""
+    import struct
+
+    from test_forceplate import c3d_param
+
+    buf = bytearray(data)
+    if rng.random() < 0.3:  # analog samples: NaN/inf/extreme float runs in the data section
+        start = (struct.unpack('<H', data[16:18])[0] - 1) * 512
+        at = rng.randrange(start, len(buf) - 400)
+        val = struct.pack('<f', rng.choice([float('nan'), float('inf'), 3e38, -3e38, 0.0]))
+        for j in range(at - at % 4, at - at % 4 + 4 * rng.randint(1, 100), 4):
+            buf[j:j + 4] = val
+        return bytes(buf)
+    for _ in range(rng.randint(1, 3)):
+        group, name = rng.choice(FP_PARAMS)
+        try:
+            at, typ, dims = c3d_param(bytes(buf), group, name)
+        except KeyError:
+            continue
+        count = 1
+        for d in dims:
+            count *= d
+        if count == 0:
+            continue
+        k = rng.randrange(count)
+        if typ == 4:
+            buf[at + 4 * k:at + 4 * k + 4] = struct.pack('<f', rng.choice(FP_VALUES_FLOAT))
+        elif typ == 2:
+            buf[at + 2 * k:at + 2 * k + 2] = struct.pack('<h', rng.choice(FP_VALUES_INT))
+        elif typ == 1:
+            buf[at + k] = rng.choice(FP_VALUES_INT) & 0xFF
+    return bytes(buf)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize('seed', range(40))
+def test_mutated_force_plates(tmp_path: Path, samples: dict[str, bytes], seed: int) -> None:
+    """Damaged FORCE_PLATFORM / ANALOG parameters or analog samples: the force-plate loader and
+    the per-foot assignment give a result (possibly with exclusions) or a one-line documented
+    error naming the file; never another exception, never a non-finite load used in stance."""
+    from knee_mocap.forceplate import assign_feet, load_ground_reactions
+
+    rng = random.Random(f'forceplate-{seed}')
+    path = tmp_path / 'mutant.c3d'
+    path.write_bytes(mutate_force_plates(samples['c3d'], rng))
+    try:
+        grf = load_ground_reactions(path)
+        rec = load_recording(path)
+        feet = assign_feet(rec, grf)
+        for side in ('left', 'right'):
+            s = feet[side]
+            assert np.all(np.isfinite(s.force_n[s.in_stance]))
+            assert not np.any(s.in_stance & s.excluded)
+        for e in feet.exclusions + grf.issues:
+            assert '\n' not in e.message()
+    except DOCUMENTED as exc:
+        msg = str(exc)
+        assert msg and '\n' not in msg, repr(msg)
+        if not isinstance(exc, OSError):
+            assert 'mutant' in msg

@@ -27,8 +27,9 @@ def read_trc(path: Path) -> RawRecording:
         raise FormatError(path, f'not a text TRC file (byte {exc.start} is not UTF-8)') from None
     if len(lines) < 5 or not lines[0].startswith('PathFileType'):
         raise FormatError(path, "not a TRC file (no 'PathFileType' header) or truncated header")
-    keys = lines[1].split('\t')
-    vals = lines[2].split('\t')
+    # the header fields hold no spaces; OpenSim's example TRCs pad them with double tabs
+    keys = lines[1].split()
+    vals = lines[2].split()
     meta = {k.strip(): v.strip() for k, v in zip(keys, vals)}
     try:
         rate = float(meta['DataRate'])
