@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -141,12 +142,19 @@ def plot_cycles(path: Path, ka: KneeAngles, events: list[GaitEvent], title: str
         ax.set_title(f'{side} knee ({ka.method})')
         ax.set_xlabel('gait cycle (%)')
         ax.grid(True, alpha=0.3)
-    axes[0][0].set_ylabel('knee flexion (deg)')
+    save_cycle_figure(fig, axes[0][0], 'knee flexion (deg)', title, path)
+    return counts
+
+
+def save_cycle_figure(fig: Any, first_axis: Any, ylabel: str, title: str, path: Path) -> None:
+    """Label, title, lay out and write a per-side cycle figure, then close it."""
+    import matplotlib.pyplot as plt
+
+    first_axis.set_ylabel(ylabel)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return counts
 
 
 def _toe_off_pct(events: list[GaitEvent], side: str) -> list[float]:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from knee_mocap.angles_cli import _events, _prepare_out, write_events_csv
+from knee_mocap.angles_cli import _events, _prepare_out, save_cycle_figure, write_events_csv
 from knee_mocap.events import EVENT_SOURCES, GaitEvent, full_cycles, normalise_cycles
 from knee_mocap.forceplate import POINT_RATE_METHODS, summary_lines
 from knee_mocap.kinetics import PIG_POINT_RATE_METHOD, RecordingKinetics, compute_kinetics
@@ -131,11 +131,7 @@ def plot_knee_moment(path: Path, kin: RecordingKinetics, events: list[GaitEvent]
         ax.set_xlabel('gait cycle (%)')
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper right', fontsize=8)
-    axes[0][0].set_ylabel('knee moment (N·m/kg, internal, extensor +)')
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_cycle_figure(fig, axes[0][0], 'knee moment (N·m/kg, internal, extensor +)', title, path)
     return counts
 
 
