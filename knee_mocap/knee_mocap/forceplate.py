@@ -944,6 +944,38 @@ def _foot_inside(rec: Recording, geom: PlateGeometry, side: str, margin_m: float
     return on, np.asarray(stack.all(axis=0)), present
 
 
+def _supported_elsewhere(rec: Recording, plate: PlateData, others: Sequence[PlateData],
+                         side: str, margin_m: float, max_height: float) -> np.ndarray:
+    """Per frame: a heel or toe marker of ``side`` is outside ``plate``'s outline and low
+    enough over something else to bear load -- the floor (the lowest plate surface, for plates
+    set in the floor) or another plate's surface -- so part of the foot's load may go unmeasured.
+
+    A marker outside the outline but high above whatever lies below it (a heel over the edge of
+    a stair-tread plate, a step above the next one down) bears no load; that foot is still
+    wholly on ``plate``.
+    """
+    n = rec.n_frames
+    assert plate.geometry is not None
+    up = np.zeros(3)
+    up[rec.up_axis] = 1.0
+    surfaces = [q.geometry for q in others if q.geometry is not None]
+    floor = min([float(plate.geometry.centre_m @ up)] + [float(g.centre_m @ up) for g in surfaces])
+    out = np.zeros(n, dtype=bool)
+    for m in FOOT_MARKERS:
+        name = SIDE_PREFIX[side] + m
+        if name not in rec.markers:
+            continue
+        xyz = np.asarray(rec.markers[name])
+        outside = ~plate.geometry.inside(xyz, margin_m) & np.all(np.isfinite(xyz), axis=1)
+        with np.errstate(invalid='ignore'):
+            low = (xyz @ up - floor) < max_height
+            for g in surfaces:
+                low |= g.inside(xyz, margin_m) & (np.abs(xyz @ up - float(g.centre_m @ up))
+                                                  < max_height)
+        out |= outside & low
+    return out
+
+
 def _foot_at_cop(rec: Recording, p: PlateData, side: str, max_dist: float, max_speed: float,
                  max_height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """As :func:`_foot_inside` for a plate without outline: the foot is on the load when the COP
@@ -1095,10 +1127,18 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                 exclude(f'{SIDE_PREFIX[side]}HEE/{SIDE_PREFIX[side]}TOE missing', side,
                         a + int(np.flatnonzero(~present)[0]))
                 continue
-            if not all_in.all():
-                exclude('foot partly off the plate (heel or toe marker outside the outline)'
-                        if p.geometry is not None else 'the COP leaves the foot (heel-toe line)',
-                        side, a + int(np.flatnonzero(~all_in)[0]))
+            if p.geometry is not None:
+                others = [q for q in pr.plates if q.number != p.number]
+                off = _supported_elsewhere(rec, p, others, side, outline_margin_m,
+                                           max_foot_height_m)[a:b]
+                if off.any():
+                    exclude('foot partly off the plate (heel or toe marker outside the outline,'
+                            ' on the floor or another plate)', side,
+                            a + int(np.flatnonzero(off)[0]))
+                    continue
+            elif not all_in.all():
+                exclude('the COP leaves the foot (heel-toe line)', side,
+                        a + int(np.flatnonzero(~all_in)[0]))
                 continue
             accepted[side].append((p, a, b))
             contacts.append(Contact(p.number, a, b, side, 'markers'))

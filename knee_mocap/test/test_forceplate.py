@@ -435,14 +435,18 @@ def test_opensim_mot() -> None:
 
 
 def test_stairs_excluded_not_used() -> None:
-    """Movement_trial.c3d (stair descent, 4 plates on 0.23 m treads): the feet overhang the
-    treads, so every stance there is reported (plate, frames, reason) and left out."""
+    """Movement_trial.c3d (stair descent, 4 plates on 0.23 m treads): a heel or toe over a
+    tread's edge is high above the tread below and bears no load, so plates 3 and 4 carry one
+    foot each; on plate 1 (the floor) the foot is partly on the floor beside the plate, and
+    plate 2 is used or left out depending on the resampling (COP samples outside its outline
+    at the point rate with 'centred').  Whatever is left out is reported."""
     from conftest import STAIRS_C3D
 
     rec = load_recording(STAIRS_C3D)
     feet = assign_feet(rec)
     stances = [e for e in feet.exclusions if 'only' not in e.reason]  # not brief touches
-    assert {e.plate for e in stances} >= {2, 3, 4}
+    assert 1 in {e.plate for e in stances} and {e.plate for e in stances} <= {1, 2}
+    assert {(c.plate, c.side) for c in feet.contacts if c.side} >= {(3, 'left'), (4, 'right')}
     for e in feet.exclusions:
         assert e.frame is not None and e.reason and '\n' not in e.message()
     for e in stances:

@@ -80,17 +80,24 @@ def test_stance_off_the_plates_is_undefined_not_swing(walk: Recording, walk_kine
     assert walk_kinetics.valid['right'][(t > 1.2) & (t < 1.7)].all()   # on plate 2
 
 
-def test_stairs_kinetics_leave_out_the_stances_a_plate_cannot_vouch_for() -> None:
-    """On the stairs trial each stance has a heel or toe marker outside its step's plate, so the
-    force-plate layer reports it and leaves it out; swing still matches Vicon (0.017 / 0.022)."""
+def test_stairs_kinetics_against_plug_in_gait() -> None:
+    """The stairs descent (tests/data/vicon-nexus-stairs): the plates are the treads.  A heel
+    over a tread's edge bears no load and does not exclude the stance; a foot that also stands
+    on the floor or another plate does (plate 1).  Vicon's own processing used plate 4 for the
+    right foot but left plate 3 unused for the left one (its LGroundReactionForce is empty
+    there), so the comparison covers the frames where both assume the same ground load."""
     rec = load_recording(STAIRS_C3D)
     kin = compute_kinetics(rec)
-    assert len(kin.feet.exclusions) >= 3
-    for side in ('left', 'right'):
+    used = {(c.plate, c.side) for c in kin.feet.contacts if c.side is not None}
+    assert used == {(3, 'left'), (4, 'right')}
+    assert any(e.plate == 1 and 'partly off' in e.reason for e in kin.feet.exclusions)
+    for side, n_min, bound in (('left', 60, 0.025), ('right', 130, 0.02)):
         p = side[0].upper()
-        rmse, r, n = _rmse_r(kin.joints.moment_nm_per_kg[side]['knee'][:, 0],
-                             rec.model_outputs[p + 'KneeMoment'][:, 0] / 1000.0)
-        assert n >= 50 and rmse <= 0.03 and r >= 0.98, (side, rmse, r, n)
+        same = kin.feet[side].in_stance == np.isfinite(rec.model_outputs[p + 'GroundReactionForce'][:, 2])
+        ours = np.where(same, kin.joints.moment_nm_per_kg[side]['knee'][:, 0], np.nan)
+        # measured: left 0.017 (swing only), right 0.012 (stance 0.010, r 0.9995)
+        rmse, r, n = _rmse_r(ours, rec.model_outputs[p + 'KneeMoment'][:, 0] / 1000.0)
+        assert n >= n_min and rmse <= bound and r >= 0.99, (side, rmse, r, n)
 
 
 def test_a_recording_without_plates_says_so() -> None:
