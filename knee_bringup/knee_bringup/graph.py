@@ -32,6 +32,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Union
 
+from knee_mocap.topics import kinetics_topics
+
 #: the run modes (contract: ``--mode healthy|orthosis``).
 MODES: tuple[str, ...] = ('healthy', 'orthosis')
 #: measurement streams the controller can follow (``/mocap/imu/joint_states`` is "controller
@@ -53,6 +55,8 @@ CONTRACT_TOPICS: dict[str, str] = {
     # plant's validity (knee_model.validity)
     '/knee/controller_status': 'diagnostic_msgs/msg/DiagnosticArray',
     '/knee/model_status': 'diagnostic_msgs/msg/DiagnosticArray',
+    # kinetics from the force plates (knee_mocap.mocap_node; only for recordings with plates)
+    **kinetics_topics(),
 }
 #: the mocap node's lock-step timeout in a launched run, s (the launcher waits that long for a
 #: stalled chain before it calls the run over)

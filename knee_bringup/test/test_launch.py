@@ -341,6 +341,12 @@ def test_real_mocap_node_replays_the_bundled_walk_into_the_bag(tmp_path: Path) -
         assert status.topic_counts[topic] == 293, f'{topic}\n{status.describe()}\n{rest}'
     assert status.topic_counts['/mocap/events'] > 0
     assert status.duration_s == pytest.approx(2.92, abs=0.011)
+    # the kinetics topics (force plates): every frame whose loads are known -- left 265, right
+    # 167 of 293 (the right foot's first stance is on no plate) -- and the COP while loaded
+    for side, defined, loaded in (('left', 265, 133), ('right', 167, 66)):
+        assert status.topic_counts[f'/mocap/{side}/ground_wrench'] == defined, status.describe()
+        assert status.topic_counts[f'/mocap/{side}/ankle_wrench'] == defined
+        assert status.topic_counts[f'/mocap/{side}/cop'] == loaded
 
 
 # -- knee launch, the whole graph --------------------------------------------------------------

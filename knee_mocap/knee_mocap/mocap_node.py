@@ -7,6 +7,14 @@ Publishes (CONTRACT.md):
 * ``/mocap/imu/joint_states``: the same names from accelerometers - an accelerometer log, live
   serial samples, or the virtual ADXL335s computed from the markers (``imu_source: virtual``);
 * ``/mocap/events`` (std_msgs/String): ``{"side", "event", "t"}`` JSON gait events;
+* from recordings with force plates (``kinetics``, :mod:`knee_mocap.kinetics`), per side:
+  ``/mocap/<side>/ground_wrench`` (geometry_msgs/WrenchStamped, frame ``lab``: the ground
+  reaction on the foot, N, and the free moment about the centre of pressure, N.m; zero force in
+  swing), ``/mocap/<side>/cop`` (geometry_msgs/PointStamped, ``lab``, m; only while loaded) and
+  ``/mocap/<side>/ankle_wrench`` (WrenchStamped, frame ``<side>_shank``: the load the foot applies
+  to the shank at the ankle joint centre).  ``lab``: x in the direction of walking, y up, z to the
+  right; ``<side>_shank``: x anterior, y proximal, z to the right.  Frames whose loads are unknown
+  (a stance on no plate, or one the force-plate layer left out) publish none of the three;
 * ``/clock`` (rosgraph_msgs/Clock) in fast mode (and in real-time mode with ``publish_clock``).
 
 Lock-step fast mode (``fast`` and ``lockstep``, what ``knee launch`` runs; docs/graph.md): each
@@ -44,7 +52,8 @@ from knee_mocap.angles import METHODS, compute_knee_angles
 from knee_mocap.errors import MarkerError, SubjectError
 from knee_mocap.events import SIDES
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
-from knee_mocap.recording import DEFAULT_MAX_GAP_S, FORMATS, load_recording
+from knee_mocap.recording import DEFAULT_MAX_GAP_S, FORMATS, Recording, load_recording
+from knee_mocap.topics import KINETICS_TOPICS, LAB_FRAME
 from knee_mocap.virtual_imu import (
     DEFAULT_IMU_CUTOFF_HZ, VirtualImuConfig, imu_knee_angles, virtual_accelerometer_log)
 
@@ -85,6 +94,52 @@ class Stream:
 
 
 @dataclass
+class KineticStream:
+    """Per-frame loads of one side in the contract's frames (see the module docstring)."""
+
+    ground_force_n: np.ndarray      # (n, 3) lab
+    free_moment_nm: np.ndarray      # (n, 3) lab
+    cop_m: np.ndarray               # (n, 3) lab, NaN unless loaded
+    ankle_force_n: np.ndarray       # (n, 3) <side>_shank
+    ankle_moment_nm: np.ndarray     # (n, 3) <side>_shank
+    defined: np.ndarray             # (n,) loads known
+    loaded: np.ndarray              # (n,) the foot on a plate
+
+
+#: Plug-in Gait tibia axes (x anterior, y left, z proximal) -> the contract's shank frame
+#: (x anterior, y proximal, z right): rows are the new axes in the old coordinates.
+_PIG_TO_SHANK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def kinetic_streams(rec: Recording, sides: Sequence[str]) -> tuple[dict[str, KineticStream], str | None]:
+    """The kinetics topics' values for ``sides``, or ``({}, why not)`` when the recording has
+    no force plates or lacks what inverse dynamics needs."""
+    from knee_mocap.kinetics import compute_kinetics
+
+    try:
+        kin = compute_kinetics(rec)
+    except (SubjectError, MarkerError, ValueError) as exc:
+        return {}, f'no kinetics topics: {exc}'
+    out: dict[str, KineticStream] = {}
+    axes = kin.lab_axes
+    for side in sides:
+        if side not in kin.joints.sides:
+            continue
+        load = kin.feet[side]
+        defined = kin.valid[side]
+        loaded = load.in_stance & defined
+        force = np.where(loaded[:, None], np.nan_to_num(load.force_n), 0.0) @ axes.T
+        free = np.where(loaded[:, None], np.nan_to_num(load.free_moment_nm), 0.0) @ axes.T
+        f_a, m_a = kin.joints.ankle_wrench_shank[side]
+        out[side] = KineticStream(
+            ground_force_n=force, free_moment_nm=free,
+            cop_m=np.where(loaded[:, None], load.cop_m @ axes.T, np.nan),
+            ankle_force_n=f_a @ _PIG_TO_SHANK.T, ankle_moment_nm=m_a @ _PIG_TO_SHANK.T,
+            defined=defined & np.all(np.isfinite(f_a), axis=1), loaded=loaded)
+    return out, None
+
+
+@dataclass
 class Streams:
     """Everything the node replays, on one time base."""
 
@@ -95,6 +150,7 @@ class Streams:
     imu: Stream | None = None
     events: list[tuple[float, str]] = field(default_factory=list)  # (t, JSON), sorted by t
     notes: list[str] = field(default_factory=list)                 # what was left out, and why
+    kinetics: dict[str, KineticStream] = field(default_factory=dict)  # per side, if plates
 
     @property
     def duration_s(self) -> float:
@@ -125,7 +181,7 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
                   filter_order: int = DEFAULT_ORDER, max_gap_s: float = DEFAULT_MAX_GAP_S,
                   accel_params: AccelerometerParams | None = None,
                   imu_sensor_position_fraction: float = VirtualImuConfig.sensor_position_fraction,
-                  imu_calibrate_still: bool = False) -> Streams:
+                  imu_calibrate_still: bool = False, kinetics: bool = True) -> Streams:
     """Load a recording and compute what the node publishes (no ROS involved).
 
     Marker files give the Vicon stream (``method``), the gait events (stored in the file, else
@@ -133,6 +189,7 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
     stream.  Accelerometer logs (``fmt='accel'`` or detected) give the IMU stream only;
     ``imu_calibrate_still`` first takes each sensor's zero-g offsets from the log's first still
     period with the sensor's +y axis up (quiet standing, :func:`knee_mocap.accel.calibrate_log_still`).
+    ``kinetics``: the ground and ankle loads from the recording's force plates (none without).
     """
     path = Path(path) if path else bundled_recording()
     if fmt not in NODE_FORMATS:
@@ -192,8 +249,13 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
         from knee_mocap.events import detect_events
         events = detect_events(rec)
     ev = sorted((float(e.t), json.dumps(e.as_dict())) for e in events if e.side in ka.sides)
+    kin: dict[str, KineticStream] = {}
+    if kinetics:
+        kin, why = kinetic_streams(rec, ka.sides)
+        if why:
+            notes.append(why)
     return Streams(source=path, rate_hz=rec.rate_hz, time_s=rec.time_s - rec.time_s[0], vicon=vicon,
-                   imu=imu, events=ev, notes=notes)
+                   imu=imu, events=ev, notes=notes, kinetics=kin)
 
 
 # ------------------------------------------------------------------------------ ROS shell
@@ -224,6 +286,7 @@ def _accel_defaults() -> dict[str, tuple[Any, str]]:
 def make_node_class() -> type:
     """The rclpy node class (built lazily so the pure part imports without ROS)."""
     from rclpy.node import Node
+    from geometry_msgs.msg import PointStamped, WrenchStamped
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
@@ -260,7 +323,15 @@ def make_node_class() -> type:
                 filter_order=int(g('filter_order').value), max_gap_s=float(g('max_gap_s').value),
                 accel_params=self._accel_params,
                 imu_sensor_position_fraction=float(g('imu_sensor_position_fraction').value),
-                imu_calibrate_still=bool(g('imu_calibrate_still').value))
+                imu_calibrate_still=bool(g('imu_calibrate_still').value),
+                kinetics=bool(g('kinetics').value))
+            self._pub_kin: dict[str, dict[str, Any]] = {}
+            for side in self._streams.kinetics:
+                self._pub_kin[side] = {
+                    name: self.create_publisher(PointStamped if name == 'cop' else WrenchStamped,
+                                                topic.format(side=side), qos)
+                    for name, topic in KINETICS_TOPICS.items()}
+            self._WrenchStamped, self._PointStamped = WrenchStamped, PointStamped
             self._fast = bool(g('fast').value)
             self._rate_factor = float(g('rate_factor').value)
             self._loop = bool(g('loop').value)
@@ -301,7 +372,7 @@ def make_node_class() -> type:
                 f'{"fast" if self._fast else f"real time x {self._rate_factor:g}"}'
                 f'{", loop" if self._loop else f", {self._passes} passes" if self._passes > 1 else ""}); '
                 f'vicon={s.vicon is not None} imu={s.imu is not None} '
-                f'events={len(s.events)}')
+                f'events={len(s.events)} kinetics={sorted(s.kinetics) or None}')
             for note in s.notes:
                 self.get_logger().warn(note)
 
@@ -321,6 +392,9 @@ def make_node_class() -> type:
                 'virtual sensors: 0 = at the distal joint centre, 1 = at the proximal one', 'float', 0.0, 1.0))
             p('imu_calibrate_still', False, _descriptor(
                 'accelerometer logs: zero-g offsets from the first still period (standing, +y up)'))
+            p('kinetics', True, _descriptor(
+                'publish the ground and ankle loads (/mocap/<side>/ground_wrench, cop, ankle_wrench)'
+                ' when the recording has force plates'))
             p('cutoff_hz', DEFAULT_CUTOFF_HZ, _descriptor('marker low-pass cutoff, Hz', 'float', 0.5, 50.0))
             p('filter_order', DEFAULT_ORDER, _descriptor('marker low-pass order', 'int', 1, 12))
             p('max_gap_s', DEFAULT_MAX_GAP_S,
@@ -393,6 +467,30 @@ def make_node_class() -> type:
                 self._pub_imu.publish(self._joint_msg(s.imu, k, stamp))
                 if s.vicon is None:
                     self.frames_published += 1
+            for side, ks in s.kinetics.items():
+                if ks.defined[k]:
+                    self._publish_kinetics(side, ks, k, stamp)
+
+        def _wrench(self, frame_id: str, force: np.ndarray, torque: np.ndarray, stamp: Any) -> Any:
+            msg = self._WrenchStamped()
+            msg.header.stamp = stamp
+            msg.header.frame_id = frame_id
+            msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
+            msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in torque)
+            return msg
+
+        def _publish_kinetics(self, side: str, ks: KineticStream, k: int, stamp: Any) -> None:
+            pubs = self._pub_kin[side]
+            pubs['ground_wrench'].publish(self._wrench(LAB_FRAME, ks.ground_force_n[k],
+                                                       ks.free_moment_nm[k], stamp))
+            if ks.loaded[k] and np.all(np.isfinite(ks.cop_m[k])):
+                msg = self._PointStamped()
+                msg.header.stamp = stamp
+                msg.header.frame_id = LAB_FRAME
+                msg.point.x, msg.point.y, msg.point.z = (float(v) for v in ks.cop_m[k])
+                pubs['cop'].publish(msg)
+            pubs['ankle_wrench'].publish(self._wrench(f'{side}_shank', ks.ankle_force_n[k],
+                                                      ks.ankle_moment_nm[k], stamp))
 
         def _end_of_recording(self) -> bool:
             """Handle the end; True if replay continues (loop, or passes left).  The next pass

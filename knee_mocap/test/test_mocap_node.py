@@ -349,3 +349,50 @@ def test_markers_without_plug_in_gait_set_still_publish_vicon(tmp_path) -> None:
     assert s.vicon is not None and s.vicon.valid.mean() > 0.9
     assert s.imu is None and len(s.notes) == 1
     assert "marker 'LASI'" in s.notes[0] or "marker 'RASI'" in s.notes[0]
+
+
+def test_kinetics_topics_carry_the_ground_and_ankle_loads(ros, streams, tmp_path) -> None:
+    """Real DDS: per side, /mocap/<side>/ground_wrench, cop and ankle_wrench carry the loads of
+    knee_mocap.kinetics in the contract's frames; frames with unknown loads carry none."""
+    from geometry_msgs.msg import PointStamped, WrenchStamped
+
+    from knee_mocap.topics import KINETICS_TOPICS
+
+    col = Collector(ros, 'test_mocap_kinetics')
+    got: dict[str, list] = {}
+    for side in ('left', 'right'):
+        for name, topic in KINETICS_TOPICS.items():
+            t = topic.format(side=side)
+            got[t] = []
+            col.node.create_subscription(PointStamped if name == 'cop' else WrenchStamped, t,
+                                         got[t].append, QOS)
+    proc = start_node(tmp_path, 'fast:=true', 'fast_rate_hz:=400.0', 'wait_for_subscribers:=1',
+                      'qos_depth:=2000', 'imu_source:=none')
+    n = streams.time_s.size
+    left = streams.kinetics['left']
+    try:
+        ok = col.spin_until(lambda: len(col.msgs[VICON_TOPIC]) >= n
+                            and len(got['/mocap/left/ankle_wrench']) >= int(left.defined.sum()),
+                            timeout_s=60.0)
+        col.spin_until(lambda: False, timeout_s=0.5)
+    finally:
+        out = stop_node(proc)
+        col.close()
+    assert ok, out
+    for side in ('left', 'right'):
+        ks = streams.kinetics[side]
+        wrenches = got[f'/mocap/{side}/ground_wrench']
+        assert len(wrenches) == int(ks.defined.sum())
+        assert len(got[f'/mocap/{side}/cop']) == int(ks.loaded.sum())
+        assert {m.header.frame_id for m in wrenches} == {'lab'}
+        assert {m.header.frame_id for m in got[f'/mocap/{side}/ankle_wrench']} == {f'{side}_shank'}
+        f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for m in wrenches])
+        assert np.allclose(f, ks.ground_force_n[ks.defined], atol=1e-9)
+        # walking: vertical (y) ground reaction above body weight (74 kg) at its peak, zero in swing
+        assert f[:, 1].max() / (74.0 * 9.80665) == pytest.approx(1.14, abs=0.05)
+        assert np.all(f[~ks.loaded[ks.defined]] == 0.0)
+        # the foot pushes the shank up (+y, proximal) while it stands on the plate
+        a = np.array([m.wrench.force.y for m in got[f'/mocap/{side}/ankle_wrench']])
+        assert np.median(a[ks.loaded[ks.defined]]) > 400.0
+        stamps = np.array([stamp_s(m) for m in wrenches])
+        assert np.allclose(stamps, streams.time_s[ks.defined], atol=1e-6)
