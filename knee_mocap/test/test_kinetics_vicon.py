@@ -98,6 +98,10 @@ def test_stairs_kinetics_against_plug_in_gait() -> None:
         # measured: left 0.017 (swing only), right 0.012 (stance 0.010, r 0.9995)
         rmse, r, n = _rmse_r(ours, rec.model_outputs[p + 'KneeMoment'][:, 0] / 1000.0)
         assert n >= n_min and rmse <= bound and r >= 0.99, (side, rmse, r, n)
+        # power: measured 0.070 (left) / 0.059 (right) W/kg
+        power = np.where(same, kin.joints.power_w_per_kg[side]['knee'], np.nan)
+        rmse, r, _ = _rmse_r(power, rec.model_outputs[p + 'KneePower'][:, 2])
+        assert rmse <= 0.11 and r >= 0.98, (side, rmse, r)
 
 
 def test_a_recording_without_plates_says_so() -> None:
