@@ -352,16 +352,18 @@ def test_non_integer_rate_ratio(tmp_path: Path) -> None:
     assert "field 'ANALOG:RATE'" in str(err.value) and '\n' not in str(err.value)
 
 
-def _nexus_csv_with_devices(tmp_path: Path) -> Path:
+def nexus_csv_with_devices(tmp_path: Path, all_markers: bool = False) -> Path:
     """PiG_Motion3_FF's markers and its 3 plates as a Nexus CSV export: a 'Devices' section with
     '<plate> - Force' (Fx Fy Fz N), '- Moment' (N.mm), '- CoP' (Cx Cy Cz mm) at 1 kHz, written as
-    the force ON the plate (the sign Nexus exports), COP blank where unloaded."""
+    the force ON the plate (the sign Nexus exports), COP blank where unloaded; ``all_markers``:
+    every marker of the C3D (for kinetics), else the pelvis and feet only."""
     from knee_mocap.readers.nexus_csv import write_nexus_csv
 
     rec = load_recording(PIG_WALK)
     grf = load_ground_reactions(rec)
-    markers = {m: rec.markers[m] for m in ('LASI', 'RASI', 'LPSI', 'RPSI', 'LHEE', 'LTOE',
-                                           'RHEE', 'RTOE', 'LANK', 'RANK')}
+    names = list(rec.markers) if all_markers else ['LASI', 'RASI', 'LPSI', 'RPSI', 'LHEE', 'LTOE',
+                                                    'RHEE', 'RTOE', 'LANK', 'RANK']
+    markers = {m: rec.markers[m] for m in names}
     traj = tmp_path / 'traj.csv'
     write_nexus_csv(traj, markers, rec.rate_hz, first_frame=rec.first_frame)
     names = [f'Imported AMTI OR6 Series Force Plate #{p.number}' for p in grf.plates]
@@ -389,7 +391,7 @@ def test_nexus_csv_devices(tmp_path: Path) -> None:
     """Nexus CSV force plates: the sign is turned to the reaction, feet assigned by the COP under
     the heel-toe line (no outline in the file), per-foot force equal to the C3D path within 0.01 N
     and COP within 0.1 mm; free moment undefined (NaN) as the file gives no moment point."""
-    path = _nexus_csv_with_devices(tmp_path)
+    path = nexus_csv_with_devices(tmp_path)
     rec = load_recording(path)
     grf = load_ground_reactions(rec)
     assert grf.source == 'nexus_csv' and len(grf.plates) == 3

@@ -139,3 +139,24 @@ def test_knee_kinetics_command_writes_the_csv_events_and_plot(tmp_path) -> None:
     assert bad.returncode == 2
     assert bad.stderr.count('\n') == 1 and 'no force plates in' in bad.stderr
     assert not (tmp_path / 'none').exists()
+
+
+def test_kinetics_from_a_nexus_csv_export_equal_the_c3d_path(tmp_path, walk_kinetics) -> None:
+    """The same trial as a Nexus CSV export (Trajectories + Devices, no PROCESSING: the subject
+    from a file): the knee moment equals the C3D path's.  The CSV gives no moment point, so the
+    free moment is missing; it turns about the vertical and barely touches the sagittal moment."""
+    from test_forceplate import nexus_csv_with_devices
+
+    from knee_mocap.subject import from_processing
+
+    rec = load_recording(nexus_csv_with_devices(tmp_path, all_markers=True))
+    subject = from_processing(load_recording(PIG_WALK).subject)
+    kin = compute_kinetics(rec, subject=subject)
+    for side in ('left', 'right'):
+        a = kin.joints.moment_nm_per_kg[side]['knee'][:, 0]
+        b = walk_kinetics.joints.moment_nm_per_kg[side]['knee'][:, 0]
+        both = np.isfinite(a) & np.isfinite(b)
+        # the CSV stores no events: the stance windows come from the markers' events instead
+        # of the file's, a frame or two apart
+        assert both.sum() >= 0.9 * np.isfinite(b).sum()
+        assert np.max(np.abs(a[both] - b[both])) < 0.01, np.max(np.abs(a[both] - b[both]))
