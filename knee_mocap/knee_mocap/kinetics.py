@@ -172,10 +172,16 @@ def segment_wrench(mass_kg: float, com: np.ndarray, axes: np.ndarray, inertia_kg
 
 def _segment(params: SegmentParameters, body_mass_kg: float, proximal: np.ndarray,
              distal: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Mass, centre-of-mass trajectory and principal inertia (3,) of one segment."""
+    """Mass, centre-of-mass trajectory and principal inertia (3,) of one segment.
+
+    The segment is rigid: its length is the mean joint-centre distance over the recording and
+    its centre of mass a fixed distance from the proximal joint along the segment axis (as
+    Plug-in Gait places it in the segment frame), not a fraction of each frame's distance,
+    which skin movement changes from frame to frame.
+    """
     length = float(np.nanmean(np.linalg.norm(proximal - distal, axis=1)))
     mass = params.mass_fraction * body_mass_kg
-    com = proximal + params.com_fraction * (distal - proximal)
+    com = proximal + params.com_fraction * length * _unit(distal - proximal)
     transverse = mass * (params.gyration_ratio * length) ** 2
     return mass, com, np.array([transverse, transverse, 0.0])
 

@@ -42,11 +42,11 @@ def test_knee_moment_matches_plug_in_gait_on_the_walk(walk: Recording, walk_kine
     stance = walk_kinetics.feet[side].in_stance
     rmse, r, n = _rmse_r(ours, vicon)
     assert n >= 150 and rmse <= 0.03 and r >= 0.99, (rmse, r, n)
-    # stance and swing each (measured: stance 0.015 / 0.011, swing 0.020 / 0.015 N.m/kg)
+    # stance and swing each (measured: stance 0.012 / 0.006, swing 0.018 / 0.012 N.m/kg)
     for part in (stance, ~stance):
         rmse, r, n = _rmse_r(np.where(part, ours, np.nan), vicon)
         assert n >= 60 and rmse <= 0.025 and r >= 0.99, (rmse, r, n)
-    # the ankle and the hip, sagittal, by the same chain (measured 0.015/0.011, 0.033/0.025)
+    # the ankle and the hip, sagittal, by the same chain (measured 0.014/0.010, 0.019/0.015)
     for joint, bound in (('Ankle', 0.02), ('Hip', 0.04)):
         ref = walk.model_outputs[p + joint + 'Moment'][:, 0] / 1000.0
         rmse, r, _ = _rmse_r(walk_kinetics.joints.moment_nm_per_kg[side][joint.lower()][:, 0], ref)
@@ -59,7 +59,7 @@ def test_knee_power_and_ground_reaction_against_plug_in_gait(walk: Recording, wa
     p = side[0].upper()
     rmse, r, _ = _rmse_r(walk_kinetics.joints.power_w_per_kg[side]['knee'],
                          walk.model_outputs[p + 'KneePower'][:, 2])
-    # measured 0.093 (left) / 0.060 (right) W/kg, r 0.99; the target is 0.05
+    # measured 0.080 (left) / 0.052 (right) W/kg, r 0.99; the target is 0.05
     assert rmse <= 0.11 and r >= 0.98, (rmse, r)
     mass = walk_kinetics.joints.body_mass_kg
     grf = walk.model_outputs[p + 'GroundReactionForce'] * mass
@@ -95,10 +95,10 @@ def test_stairs_kinetics_against_plug_in_gait() -> None:
         p = side[0].upper()
         same = kin.feet[side].in_stance == np.isfinite(rec.model_outputs[p + 'GroundReactionForce'][:, 2])
         ours = np.where(same, kin.joints.moment_nm_per_kg[side]['knee'][:, 0], np.nan)
-        # measured: left 0.017 (swing only), right 0.012 (stance 0.010, r 0.9995)
+        # measured: left 0.021 (swing only), right 0.014 (stance 0.009, r 0.9996)
         rmse, r, n = _rmse_r(ours, rec.model_outputs[p + 'KneeMoment'][:, 0] / 1000.0)
         assert n >= n_min and rmse <= bound and r >= 0.99, (side, rmse, r, n)
-        # power: measured 0.070 (left) / 0.059 (right) W/kg
+        # power: measured 0.097 (left) / 0.073 (right) W/kg
         power = np.where(same, kin.joints.power_w_per_kg[side]['knee'], np.nan)
         rmse, r, _ = _rmse_r(power, rec.model_outputs[p + 'KneePower'][:, 2])
         assert rmse <= 0.11 and r >= 0.98, (side, rmse, r)
