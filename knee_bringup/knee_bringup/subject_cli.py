@@ -15,6 +15,7 @@ from pathlib import Path
 
 from knee_bringup.fitting.subject import SubjectFileError, subject_from_static, write_subject
 from knee_mocap.recording import load_recording
+from knee_mocap.subject import SubjectError, ask_positive
 
 HELP = ('subject parameters (subject.yaml) from a static calibration trial: body mass, height, '
         'thigh and shank lengths from joint centres, knee and ankle widths')
@@ -30,20 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def ask_tty(field: str, prompt: str) -> float:
     """Ask a person for a missing value on the terminal; units as the prompt says (kg or mm),
     returned in the PROCESSING unit (mm for lengths, kg for mass)."""
-    while True:
-        sys.stderr.write(prompt)
-        sys.stderr.flush()
-        line = sys.stdin.readline()
-        if not line:
-            raise SubjectFileError(f"subject value '{field}' not given (end of input)")
-        try:
-            v = float(line.strip())
-        except ValueError:
-            sys.stderr.write(f'  not a number: {line.strip()!r}\n')
-            continue
-        if v > 0:
-            return v
-        sys.stderr.write('  must be > 0\n')
+    try:
+        return ask_positive(prompt, field)
+    except SubjectError as exc:
+        raise SubjectFileError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +73,9 @@ def test_subject_file_pig_measurements_are_the_processing_values(subject_file: P
     same = tmp_path / 'same.yaml'
     same.write_text(yaml.safe_dump(doc))
     pig = mocap_subject.load_subject(same)
-    assert pig == from_processing(walk.subject)
+    # the file also records the static trial it came from (for cluster marker sets)
+    assert pig.static_trial is not None and Path(pig.static_trial).name == 'PiG_Calibration3_FF.c3d'
+    assert replace(pig, static_trial=None) == from_processing(walk.subject)
     # the fitting study's adapter goes through the same reader
     assert load_subject(same).pig_measurements() == pig
 

@@ -6,7 +6,7 @@ mocap_node:
     input_file: ''              # '' = the bundled knee_mocap/data/PiG_Motion3_FF.c3d
     format: auto                # auto | c3d | csv | trc | mat | accel
     sides: [left, right]
-    method: pig                 # pig | three_point (marker knee angle)
+    method: auto                # auto (the marker set's own) | pig | midpoint | three_point
     imu_source: virtual         # virtual (accelerometers simulated from the markers) | none
     imu_seed: 1                 # seed of the virtual accelerometer noise
     imu_cutoff_hz: 2.0          # low-pass of the accelerometer inclination

@@ -10,17 +10,20 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from knee_mocap.angles import METHODS, KneeAngles, available_sides, compute_knee_angles
+from knee_mocap.angles import METHODS, KneeAngles, compute_knee_angles
 from knee_mocap.events import EVENT_SOURCES, GaitEvent, detect_events, full_cycles, normalise_cycles
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
 from knee_mocap.recording import (DEFAULT_MAX_GAP_S, FORMATS, Recording, load_aliases,
                                   load_marker_index, load_recording)
-from knee_mocap.subject import load_subject
+from knee_mocap.errors import SubjectError
+from knee_mocap.subject import (SubjectMeasurements, ask_positive, from_processing, load_subject,
+                                missing_processing)
 
 HELP = ('marker recording (C3D, Nexus CSV, TRC, .mat) or accelerometer log -> knee angles CSV,'
         ' gait events and a plot')
@@ -32,9 +35,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('file', type=Path, help='recording: .c3d, Vicon Nexus .csv, .trc or .mat')
     parser.add_argument('--out', type=Path, required=True,
                         help='output directory (created; refused if it exists and is not empty)')
-    parser.add_argument('--method', choices=METHODS, default=None,
-                        help="knee-flexion method (default 'pig' where the markers allow it, "
-                             "else 'three_point')")
+    parser.add_argument('--method', choices=METHODS, default='auto',
+                        help="knee-flexion method (default 'auto': the marker set's own, 'pig' "
+                             "for Plug-in Gait, 'midpoint' for epicondyle sets, else the "
+                             "'three_point' estimate)")
+    parser.add_argument('--marker-set', default=None, metavar='NAME|FILE',
+                        help='marker set: a built-in name (plug_in_gait, opensim_gait, '
+                             'rajagopal, mocap_toolbox, cast) or a YAML set file '
+                             '(config/marker_set_example.yaml); default: recognised from the '
+                             'marker names')
+    parser.add_argument('--static', type=Path, default=None, metavar='FILE',
+                        help='static trial with the anatomical landmarks the movement lacks '
+                             '(rebuilt through the segment clusters, CAST); default: the '
+                             "subject file's static_trial")
+    parser.add_argument('--trial', default=None, metavar='NAME',
+                        help='the structure to read from a .mat file holding several '
+                             '(MoCap Toolbox); they are listed when it is needed')
     parser.add_argument('--subject', type=Path, default=None,
                         help='subject file: the one `knee subject` writes (subject: mapping) or '
                              'the Plug-in Gait layout of config/subject_example.yaml (default: the '
@@ -212,6 +228,18 @@ def run_accel(args: argparse.Namespace) -> int:
     return 0
 
 
+def ask_subject(path: Path, values: dict[str, float]) -> SubjectMeasurements:
+    """Ask on the terminal for the Plug-in Gait values the recording lacks (mm, by name)."""
+    out = {k: float(v) for k, v in values.items()}
+    missing = missing_processing(out)
+    sys.stderr.write(f'{path.name}: Plug-in Gait needs {len(missing)} subject measurement(s)'
+                     ' the file does not have (or give --subject FILE; --method three_point'
+                     ' needs none)\n')
+    for vicon, field_name in missing:
+        out[vicon] = ask_positive(f'  {field_name} (mm, Vicon {vicon}): ', field_name)
+    return from_processing(out, source=f'{path} (values typed in)')
+
+
 def run(args: argparse.Namespace) -> int:
     if _is_accel_log(args.file, args.fmt):
         return run_accel(args)
@@ -219,14 +247,26 @@ def run(args: argparse.Namespace) -> int:
     index = load_marker_index(args.marker_map) if args.marker_map else None
     if args.order < 1:
         raise ValueError(f'--order must be >= 1, got {args.order}')
-    rec = load_recording(args.file, fmt=args.fmt, aliases=aliases, max_gap_s=args.max_gap_s,
-                         marker_index=index, rate_hz=args.rate, units=args.units)
-    method = args.method or ('pig' if available_sides(rec, 'pig') else 'three_point')
     subject = load_subject(args.subject) if args.subject else None
+    rec = load_recording(args.file, fmt=args.fmt, aliases=aliases, max_gap_s=args.max_gap_s,
+                         marker_index=index, rate_hz=args.rate, units=args.units,
+                         marker_set=args.marker_set, trial=args.trial)
     if not rec.markers:
         raise ValueError(f'{rec.path}: no marker trajectories in the file (only model outputs?)')
-    ka = compute_knee_angles(rec, method, subject=subject, cutoff_hz=args.cutoff_hz or None,
-                             order=args.order)
+    static = args.static or (Path(subject.static_trial) if subject and subject.static_trial
+                             else None)
+    try:
+        ka = compute_knee_angles(rec, args.method, subject=subject,
+                                 cutoff_hz=args.cutoff_hz or None, order=args.order,
+                                 static=static)
+    except SubjectError:
+        if subject is not None or not sys.stdin.isatty():
+            raise
+        # Plug-in Gait without measurements, on a terminal: ask for the few values it needs
+        ka = compute_knee_angles(rec, args.method, subject=ask_subject(rec.path, rec.subject),
+                                 cutoff_hz=args.cutoff_hz or None, order=args.order,
+                                 static=static)
+    method = ka.method
     events, source = _events(rec, args.events)
     _prepare_out(args.out)
     rows = write_angles_csv(args.out / 'angles.csv', ka)
@@ -234,8 +274,11 @@ def run(args: argparse.Namespace) -> int:
     counts = plot_cycles(args.out / 'knee_angle_cycle.png', ka, events,
                          f'{rec.path.name}: {method}, {args.order}th-order {args.cutoff_hz:g} Hz')
     long_gaps = [g for g in rec.gaps if not g.filled]
-    print(f'{rec.path.name}: {rec.fmt}, {rec.n_frames} frames at {rec.rate_hz:g} Hz, '
-          f'method {method}, sides {", ".join(ka.sides)}')
+    trial = f' (structure {rec.trial})' if rec.trial else ''
+    print(f'{rec.path.name}{trial}: {rec.fmt}, {rec.n_frames} frames at {rec.rate_hz:g} Hz, '
+          f'marker set {ka.marker_set}, method {method}, sides {", ".join(ka.sides)}')
+    for note in ka.notes:
+        print(f'  {note}')
     for side in ka.sides:
         f = np.degrees(ka.flexion_rad[side])
         print(f'  {side}: knee flexion {np.nanmin(f):.1f} .. {np.nanmax(f):.1f} deg, '

@@ -176,7 +176,7 @@ def _stream(sides: Sequence[str], flex: dict, flex_rate: dict, thigh: dict, thig
 
 
 def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequence[str] = SIDES,
-                  method: str = 'pig', imu_source: str = 'virtual', imu_seed: int = 1,
+                  method: str = 'auto', imu_source: str = 'virtual', imu_seed: int = 1,
                   imu_cutoff_hz: float = DEFAULT_IMU_CUTOFF_HZ, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
                   filter_order: int = DEFAULT_ORDER, max_gap_s: float = DEFAULT_MAX_GAP_S,
                   accel_params: AccelerometerParams | None = None,
@@ -382,7 +382,8 @@ def make_node_class() -> type:
             p('input_file', '', _descriptor("recording to replay; '' = the bundled PiG_Motion3_FF.c3d"))
             p('format', 'auto', _descriptor(f"file format: {'|'.join(NODE_FORMATS)} (auto = from content)"))
             p('sides', list(SIDES), _descriptor('sides to publish (left, right)'))
-            p('method', 'pig', _descriptor(f"marker knee-angle method: {'|'.join(METHODS)}"))
+            p('method', 'auto', _descriptor(f"marker knee-angle method: {'|'.join(METHODS)}"
+                                            " (auto: the marker set's own)"))
             p('imu_source', 'virtual', _descriptor(
                 "for marker files: 'virtual' = ADXL335s simulated from the markers on /mocap/imu, 'none'"))
             p('imu_seed', 1, _descriptor('seed of the virtual accelerometer noise', 'int', 0, 2 ** 31 - 1))

@@ -22,6 +22,7 @@ from scipy.interpolate import CubicSpline
 
 from knee_mocap.errors import ConfigError, FormatError, MarkerError, RecordingError
 from knee_mocap.events import GaitEvent
+from knee_mocap.markersets import MarkerSet, SetMatch, recognise
 from knee_mocap.readers.base import RawRecording
 
 FORMATS = ('auto', 'c3d', 'csv', 'trc', 'mat')
@@ -69,14 +70,20 @@ def load_defaults() -> dict[str, Any]:
     return data
 
 
+def read_config_yaml(path: str | Path) -> Any:
+    """A user's YAML file (aliases, marker index, marker set); bad YAML is a one-line
+    :class:`ConfigError` naming the file, a missing file the usual ``OSError``."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            return yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: not valid YAML ({exc.__class__.__name__})') from None
+
+
 def load_aliases(path: str | Path | None = None) -> dict[str, str]:
     """Alias map ``other -> canonical`` from YAML (``aliases:`` mapping); default config file."""
     path = Path(path) if path is not None else config_dir() / 'aliases.yaml'
-    try:
-        with open(path, encoding='utf-8') as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML ({exc.__class__.__name__})') from None
+    data = read_config_yaml(path)
     table = data.get('aliases', data) if isinstance(data, dict) else None
     if not isinstance(table, dict) or not all(
             isinstance(k, str) and isinstance(v, str) for k, v in table.items()):
@@ -193,6 +200,11 @@ class Recording:
     empty_markers: tuple[str, ...] = ()
     up_axis: int = 2
     max_gap_s: float = DEFAULT_MAX_GAP_S
+    #: the marker set recognised from the labels (or given), whose landmarks ``markers`` also
+    #: answers to under their canonical labels (``LKNE``, ``RANM`` ...); None if none matched
+    marker_set: SetMatch | None = None
+    #: the structure read from a file holding several (MoCap Toolbox ``.mat``), else None
+    trial: str | None = None
 
     @property
     def n_frames(self) -> int:
@@ -275,14 +287,18 @@ def fill_gaps(name: str, xyz: np.ndarray, time_s: np.ndarray, max_gap_s: float
 def load_recording(path: str | Path, fmt: str = 'auto', aliases: Mapping[str, str] | None = None,
                    max_gap_s: float = DEFAULT_MAX_GAP_S, *,
                    marker_index: Mapping[str, int] | None = None, rate_hz: float | None = None,
-                   units: str | None = None) -> Recording:
+                   units: str | None = None, marker_set: str | Path | MarkerSet | None = None,
+                   trial: str | None = None) -> Recording:
     """Read a marker recording; see the module docstring.
 
     ``aliases`` (``other -> canonical`` label) extend ``config/aliases.yaml``.  For the thesis
     MATLAB layout (a frames x 3*markers ``Data`` matrix) give ``marker_index`` (label -> 1-based
     marker column group, as in the thesis code ``Data(i, 86*3-2)``), ``rate_hz`` and ``units``
-    if the file does not store them.  Raises ``FileNotFoundError``/``OSError`` for unreadable
-    files and :class:`knee_mocap.errors.RecordingError` subclasses for bad content.
+    if the file does not store them.  ``marker_set``: a built-in set's name, a user set file or
+    a :class:`~knee_mocap.markersets.MarkerSet` (default: recognised from the labels,
+    :func:`knee_mocap.markersets.recognise`).  ``trial``: the structure to read from a ``.mat``
+    file holding several (MoCap Toolbox).  Raises ``FileNotFoundError``/``OSError`` for
+    unreadable files and :class:`knee_mocap.errors.RecordingError` subclasses for bad content.
     """
     path = Path(path)
     if fmt not in FORMATS:
@@ -295,8 +311,8 @@ def load_recording(path: str | Path, fmt: str = 'auto', aliases: Mapping[str, st
         raise FormatError(path, 'file is empty')
     if fmt == 'auto':
         fmt = detect_format(path, head)
-    raw = _read(path, fmt, marker_index=marker_index, rate_hz=rate_hz, units=units)
-    return _finish(raw, aliases, max_gap_s)
+    raw = _read(path, fmt, marker_index=marker_index, rate_hz=rate_hz, units=units, trial=trial)
+    return _finish(raw, aliases, max_gap_s, marker_set)
 
 
 def _read(path: Path, fmt: str, **kw: Any) -> RawRecording:
@@ -311,10 +327,11 @@ def _read(path: Path, fmt: str, **kw: Any) -> RawRecording:
         return read_trc(path)
     from knee_mocap.readers.mat import read_mat
     return read_mat(path, marker_index=kw.get('marker_index'), rate_hz=kw.get('rate_hz'),
-                    units=kw.get('units'))
+                    units=kw.get('units'), trial=kw.get('trial'))
 
 
-def _finish(raw: RawRecording, aliases: Mapping[str, str] | None, max_gap_s: float) -> Recording:
+def _finish(raw: RawRecording, aliases: Mapping[str, str] | None, max_gap_s: float,
+            marker_set: str | Path | MarkerSet | None = None) -> Recording:
     path = raw.path
     rate = float(raw.rate_hz)
     if not np.isfinite(rate) or rate <= 0:
@@ -350,6 +367,9 @@ def _finish(raw: RawRecording, aliases: Mapping[str, str] | None, max_gap_s: flo
                                  f'{fr[bad[0] + 1]})', frame=int(fr[bad[0] + 1]), field='Frame')
 
     alias_map = load_aliases()
+    found_set = recognise(raw.markers, marker_set)
+    if found_set is not None:
+        alias_map.update(found_set.aliases())
     alias_map.update(aliases or {})
     markers: dict[str, np.ndarray] = {}
     gaps: list[Gap] = []
@@ -384,7 +404,8 @@ def _finish(raw: RawRecording, aliases: Mapping[str, str] | None, max_gap_s: flo
         analog_rate_hz=raw.analog_rate_hz, subject=dict(raw.subject),
         subject_name=raw.subject_name, events=events,
         model_outputs=LabelDict(raw.model_outputs, path=path), gaps=gaps,
-        empty_markers=tuple(empty), up_axis=up, max_gap_s=max_gap_s)
+        empty_markers=tuple(empty), up_axis=up, max_gap_s=max_gap_s, marker_set=found_set,
+        trial=raw.trial)
 
 
 def _frame(raw: RawRecording, index: int) -> int:
@@ -413,11 +434,7 @@ def _vertical_axis(markers: LabelDict, declared: int) -> int:
 def load_marker_index(path: str | Path) -> dict[str, int]:
     """Marker index map for the thesis .mat layout from YAML (``marker_index: {RKNE: 86}``)."""
     path = Path(path)
-    try:
-        with open(path, encoding='utf-8') as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML ({exc.__class__.__name__})') from None
+    data = read_config_yaml(path)
     table = data.get('marker_index', data) if isinstance(data, dict) else None
     if not isinstance(table, dict) or not table:
         raise ConfigError(f"{path}: field 'marker_index' must map marker names to 1-based numbers")

@@ -45,6 +45,9 @@ class SubjectMeasurements:
     marker_diameter_m: float = DEFAULT_MARKER_DIAMETER_M
     body_mass_kg: float | None = None
     height_m: float | None = None
+    #: the static trial whose landmarks a cluster set rebuilds in the movement (CAST), absolute
+    #: or relative to the subject file; None: none recorded
+    static_trial: str | None = None
 
     def side(self, side: str) -> SideMeasurements:
         return self.left if side == 'left' else self.right
@@ -73,6 +76,45 @@ _C3D_SIDE = {'leg_length_m': 'LegLength', 'knee_width_m': 'KneeWidth',
              'tibial_torsion_rad': 'TibialTorsion', 'thigh_rotation_rad': 'ThighRotation'}
 
 
+#: the per-leg values Plug-in Gait cannot do without (the others have defaults or regressions).
+PIG_REQUIRED_FIELDS: tuple[str, ...] = ('leg_length_m', 'knee_width_m', 'ankle_width_m')
+
+
+def missing_processing(values: dict[str, float]) -> list[tuple[str, str]]:
+    """The required Plug-in Gait values absent (or <= 0, Vicon's "not measured") from C3D
+    PROCESSING ``values``: ``[(Vicon name, field), ...]``, e.g. ``('LKneeWidth',
+    'left.knee_width_m')``, in the order a person would measure them."""
+    out = []
+    for side, pre in (('left', 'L'), ('right', 'R')):
+        for f in PIG_REQUIRED_FIELDS:
+            key = pre + _C3D_SIDE[f]
+            v = values.get(key)
+            if v is None or not v > 0:
+                out.append((key, f'{side}.{f}'))
+    return out
+
+
+def ask_positive(prompt: str, what: str) -> float:
+    """Ask a person on the terminal (stderr, stdin) for a positive number until one is typed;
+    end of input is a :class:`SubjectError` naming ``what``."""
+    import sys
+
+    while True:
+        sys.stderr.write(prompt)
+        sys.stderr.flush()
+        line = sys.stdin.readline()
+        if not line:
+            raise SubjectError(f"subject value '{what}' not given (end of input)")
+        try:
+            v = float(line.strip())
+        except ValueError:
+            sys.stderr.write(f'  not a number: {line.strip()!r}\n')
+            continue
+        if v > 0:
+            return v
+        sys.stderr.write('  must be > 0\n')
+
+
 def from_processing(values: dict[str, float], source: str = 'PROCESSING') -> SubjectMeasurements:
     """Convert C3D PROCESSING values (mm, degrees, Vicon names) to :class:`SubjectMeasurements`."""
     import math
@@ -83,9 +125,9 @@ def from_processing(values: dict[str, float], source: str = 'PROCESSING') -> Sub
         for field_name, vicon in _C3D_SIDE.items():
             key = pre + vicon
             if key not in values:
-                if field_name in ('leg_length_m', 'knee_width_m', 'ankle_width_m'):
+                if field_name in PIG_REQUIRED_FIELDS:
                     raise SubjectError(f"{source}: field '{key}' missing (needed by Plug-in Gait;"
-                                       ' give a YAML subject file)')
+                                       ' give a subject file, --subject)')
                 continue
             v = float(values[key])
             if field_name.endswith('_rad'):
@@ -197,5 +239,14 @@ def measurements_from_mapping(data: Any, source: str, prefix: str = '') -> Subje
                                               if v is not None})
         except TypeError as exc:
             raise SubjectError(f"{source}: field '{prefix}{side}': {exc}") from None
-    top = {k: number(data[k], k) for k in top_names if data.get(k) is not None}
+    top: dict[str, Any] = {k: number(data[k], k) for k in top_names - {'static_trial'}
+                           if data.get(k) is not None}
+    static = data.get('static_trial')
+    if static is not None:
+        if not isinstance(static, str) or not static.strip():
+            raise SubjectError(f"{source}: field '{prefix}static_trial' must be a file path,"
+                               f' got {static!r}')
+        # relative to the subject file
+        base = Path(source).parent if Path(source).is_file() else Path('.')
+        top['static_trial'] = str(base / static) if not Path(static).is_absolute() else static
     return SubjectMeasurements(left=sides['left'], right=sides['right'], **top).validate(source)

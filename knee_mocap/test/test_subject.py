@@ -79,7 +79,8 @@ def test_no_processing_group_needs_subject_file(tmp_path, walk: Recording) -> No
     path = write_trc(tmp_path / 'w.trc', {k: walk.markers[k] for k in (
         'LASI', 'RASI', 'LPSI', 'RPSI', 'LTHI', 'LKNE', 'LTIB', 'LANK')}, 100.0)
     rec = load_recording(path)
-    with pytest.raises(SubjectError, match='give a YAML subject file'):
+    with pytest.raises(SubjectError, match=r'left.leg_length_m \(PROCESSING LLegLength\).*'
+                       r'give a subject file \(--subject.*--method three_point'):
         compute_knee_angles(rec, 'pig')
     subject = load_subject(config_dir() / 'subject_example.yaml')
     ka = compute_knee_angles(rec, 'pig', subject=subject)

@@ -16,6 +16,7 @@ read it.  The format (SI units, one top-level ``subject:`` mapping)::
       inter_asis_m: 0.245        # optional (null: measured from the ASIS markers)
       marker_diameter_m: 0.014   # optional (null: the Plug-in Gait default of knee_mocap)
       source: PiG_Calibration3_FF.c3d
+      static_trial: PiG_Calibration3_FF.c3d   # optional: the static trial (cluster sets, CAST)
 
 The Plug-in Gait fields (``leg_length_m``, ``knee_width_m``, ``ankle_width_m``,
 ``asis_trochanter_m``, ``tibial_torsion_rad``, ``thigh_rotation_rad``, ``inter_asis_m``,
@@ -84,6 +85,9 @@ class Subject:
     inter_asis_m: float | None = None        # None: measured from the ASIS markers
     marker_diameter_m: float | None = None   # None: the Plug-in Gait default (knee_mocap)
     source: str = ''
+    #: the static trial a cluster marker set rebuilds its landmarks from (knee_mocap, CAST),
+    #: absolute or relative to the subject file; None: none recorded
+    static_trial: str | None = None
 
     def leg(self, side: str) -> Leg:
         """The measurements of ``side`` ('left' or 'right')."""
@@ -112,6 +116,7 @@ class Subject:
         d = dataclasses.asdict(self)
         d.pop('name')
         d.pop('source')
+        d.pop('static_trial')
         return d
 
 
@@ -184,7 +189,18 @@ def subject_from_mapping(d: Mapping[str, Any], source: str,
                left=legs['left'], right=legs['right'],
                inter_asis_m=num(d.get('inter_asis_m'), 'inter_asis_m', optional=True),
                marker_diameter_m=num(d.get('marker_diameter_m'), 'marker_diameter_m', optional=True),
-               source=str(d.get('source') or ''))
+               source=str(d.get('source') or ''),
+               static_trial=_path_field(d.get('static_trial'), 'static_trial', source))
+
+
+def _path_field(value: Any, field: str, source: str) -> str | None:
+    """A file path field (None when absent); relative paths are relative to the subject file."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise SubjectFileError(f"{source}: field 'subject.{field}' must be a file path, got {value!r}")
+    p = Path(value)
+    return str(p if p.is_absolute() or not Path(source).is_file() else Path(source).parent / p)
 
 
 def load_subject(path: str | Path, cls: type[S] = Subject) -> S:  # type: ignore[assignment]

@@ -452,6 +452,17 @@ class LoopSetup:
     subject: Any = None
 
 
+def recording_subject(subject: Any) -> dict[str, Any]:
+    """What a ``knee subject`` file gives the knee angles of a recording: its Plug-in Gait
+    measurements and its static trial (for cluster marker sets), as keyword arguments of
+    :func:`knee_mocap.angles.compute_knee_angles`; none without a subject."""
+    if subject is None:
+        return {}
+    from knee_mocap.subject import measurements_from_subject_file
+    pig = measurements_from_subject_file(subject.as_yaml_dict(), f'subject {subject.name!r}')
+    return {'subject': pig, 'static': subject.static_trial}
+
+
 def build_loop(mode: str, input_path: str | Path, side: str = 'left',
                params_path: str | Path | None = None, compile: bool = True,
                t_end_s: float | None = None, subject: Any = None,
@@ -475,7 +486,7 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
         # before the recording: a bad file fails fast
         subj = subject if isinstance(subject, Subject) else load_subject(subject)
     rec = load_recording(input_path)
-    angles = compute_knee_angles(rec)
+    angles = compute_knee_angles(rec, **recording_subject(subj))
     if side not in angles.sides:
         raise ValueError(f'{input_path}: side {side!r} not in the recording (found '
                          f'{", ".join(angles.sides) or "none"})')

@@ -110,13 +110,15 @@ def file_digest(path: str | Path) -> str:
 
 def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
                     sides: Sequence[str] | None = None, max_cycles: int | None = None) -> list[GaitCase]:
-    """Read gait recordings, knee angles (Plug-in Gait with the subject's measurements) and full
+    """Read gait recordings, knee angles (the marker set's method: Plug-in Gait with the subject's
+    measurements, or the subject file's static trial for cluster sets) and full
     cycles (events stored in the file, else detected).  Cycles with missing frames are dropped;
     a side without a full cycle is skipped; no full cycle at all is an error naming the file."""
     cases: list[GaitCase] = []
     for path in paths:
         rec = load_recording(path)
-        ang = compute_knee_angles(rec, method='pig', subject=subject.pig_measurements())
+        ang = compute_knee_angles(rec, subject=subject.pig_measurements(),
+                                  static=subject.static_trial)
         events = list(rec.events) or detect_events(rec)
         digest = file_digest(path)
         for side in (sides or ang.sides):

@@ -120,4 +120,5 @@ def subject_from_static(rec: Recording, ask: AskFn | None = None, name: str | No
     height = check_range('height_m', float(proc['Height']) / 1000.0, src)
     return Subject(name=name or Path(src).stem, body_mass_kg=mass, height_m=height,
                    left=legs['left'], right=legs['right'], inter_asis_m=pig.inter_asis_m,
-                   marker_diameter_m=pig.marker_diameter_m, source=Path(src).name)
+                   marker_diameter_m=pig.marker_diameter_m, source=Path(src).name,
+                   static_trial=str(Path(src).resolve()))

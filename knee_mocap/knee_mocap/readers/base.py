@@ -50,6 +50,7 @@ class RawRecording:
     subject_name: str | None = None
     events: list[RawEvent] = field(default_factory=list)
     up_axis: int | None = None  # 0/1/2 if the file says which lab axis is vertical
+    trial: str | None = None  # the structure read, in a file holding several (MoCap Toolbox)
 
     @property
     def n_frames(self) -> int:

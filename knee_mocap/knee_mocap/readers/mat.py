@@ -10,8 +10,15 @@ Two layouts are understood:
    ``MarkerNames``) and ``Data`` (frames x markers x 3, frames x 3*markers or 3 x markers x
    frames), optional ``Rate``/``FrameRate`` and ``Units``; or a struct whose fields are markers
    (each frames x 3), e.g. ``Markers.LASI``.
+3. The MoCap Toolbox's structure (Burger & Toiviainen 2013: ``mcread`` output): ``type``
+   ``'MoCap data'``, ``filename``, ``nFrames``, ``nCameras``, ``nMarkers``, ``freq`` (the frame
+   rate), ``nAnalog``, ``anaFreq``, ``timederOrder``, ``markerName`` (cell array),
+   ``data`` (nFrames x 3*nMarkers), ``analogdata``, ``other``.  A file may hold several; the one
+   to read is picked by its variable name (``trial``), and a file with several and no ``trial``
+   is refused with their names listed.
 
-Units default to millimetres (Vicon's export); pass ``units`` to override.
+Units default to millimetres (Vicon's export and the MoCap Toolbox's); pass ``units`` to
+override.
 """
 from __future__ import annotations
 
@@ -24,8 +31,8 @@ import numpy as np
 from knee_mocap.errors import FormatError, MarkerError
 from knee_mocap.readers.base import RawRecording, length_scale
 
-RATE_KEYS = ('Rate', 'rate', 'FrameRate', 'frame_rate', 'rate_hz', 'fs', 'Fs')
-LABEL_KEYS = ('Labels', 'labels', 'Names', 'names', 'MarkerNames', 'marker_names')
+RATE_KEYS = ('Rate', 'rate', 'FrameRate', 'frame_rate', 'rate_hz', 'fs', 'Fs', 'freq')
+LABEL_KEYS = ('Labels', 'labels', 'Names', 'names', 'MarkerNames', 'marker_names', 'markerName')
 DATA_KEYS = ('Data', 'data', 'Markers', 'markers', 'Trajectories', 'trajectories')
 UNIT_KEYS = ('Units', 'units', 'Unit', 'unit')
 
@@ -70,8 +77,13 @@ def _fields(obj: Any) -> dict[str, object] | None:
     return out
 
 
+#: ``type`` of a MoCap Toolbox marker structure (``mcread``); its other types are not markers.
+MOCAP_TOOLBOX_TYPE = 'MoCap data'
+
+
 def read_mat(path: Path, marker_index: Mapping[str, int] | None = None,
-             rate_hz: float | None = None, units: str | None = None) -> RawRecording:
+             rate_hz: float | None = None, units: str | None = None,
+             trial: str | None = None) -> RawRecording:
     from scipy.io import loadmat
 
     from knee_mocap.readers.mat5_check import check_mat5
@@ -91,16 +103,24 @@ def read_mat(path: Path, marker_index: Mapping[str, int] | None = None,
     stored_rate = next((_scalar(variables[k]) for k in RATE_KEYS if k in variables), None)
     stored_units = next((_string(variables[k]) for k in UNIT_KEYS if k in variables), None)
     markers: dict[str, np.ndarray] | None = None
+    structs: dict[str, tuple[dict[str, object], dict[str, np.ndarray]]] = {}
     for name, value in variables.items():
         fields = _fields(value)
-        if fields is None:
-            continue
-        markers = _from_struct(path, name, fields)
-        if markers is not None:
-            stored_rate = next((_scalar(fields[k]) for k in RATE_KEYS if k in fields), stored_rate)
-            stored_units = next((_string(fields[k]) for k in UNIT_KEYS if k in fields),
-                                stored_units)
-            break
+        found = _from_struct(path, name, fields) if fields is not None else None
+        if fields is not None and found is not None:
+            structs[name] = (fields, found)
+    if trial is not None and trial not in structs:
+        raise FormatError(path, f"no marker structure '{trial}' in the file (structures:"
+                          f" {', '.join(structs) or 'none'})", field='trial')
+    if trial is None and len(structs) > 1:
+        raise FormatError(path, f"{len(structs)} marker structures in the file"
+                          f" ({', '.join(structs)}): pick one with --trial NAME", field='trial')
+    if structs:
+        trial = trial if trial is not None else next(iter(structs))
+        fields, markers = structs[trial]
+        stored_rate = next((_scalar(fields[k]) for k in RATE_KEYS if k in fields), stored_rate)
+        stored_units = next((_string(fields[k]) for k in UNIT_KEYS if k in fields),
+                            stored_units)
     if markers is None:
         key = next((k for k in DATA_KEYS if k in variables), None)
         if key is None:
@@ -112,11 +132,12 @@ def read_mat(path: Path, marker_index: Mapping[str, int] | None = None,
         markers = _from_matrix(path, key, variables[key], marker_index)
     rate = rate_hz if rate_hz is not None else stored_rate
     if rate is None:
-        raise FormatError(path, 'no frame rate stored in the .mat file: give rate_hz (--rate)',
-                          field='Rate')
+        raise FormatError(path, 'no frame rate stored in the .mat file (no Rate, FrameRate or'
+                          ' freq): give rate_hz (--rate)', field='Rate')
     scale = length_scale(units or stored_units or 'mm', path, 'Units')
     return RawRecording(path=path, fmt='mat', rate_hz=float(rate), first_frame=1,
-                        markers=markers, marker_scale_to_m=scale)
+                        markers=markers, marker_scale_to_m=scale,
+                        trial=trial if len(structs) > 1 else None)
 
 
 def _numeric(path: Path, key: str, value: Any) -> np.ndarray:
@@ -142,6 +163,11 @@ def _from_matrix(path: Path, key: str, value: Any, marker_index: Mapping[str, in
 
 
 def _from_struct(path: Path, name: str, fields: dict[str, object]) -> dict[str, np.ndarray] | None:
+    kind = _string(fields.get('type')) if 'type' in fields else None
+    if kind is not None and 'markerName' in fields and kind != MOCAP_TOOLBOX_TYPE:
+        return None   # a MoCap Toolbox structure of another kind (norm, segm, joint angles)
+    if kind == MOCAP_TOOLBOX_TYPE:
+        _check_toolbox(path, name, fields)
     lab_key = next((k for k in LABEL_KEYS if k in fields), None)
     dat_key = next((k for k in DATA_KEYS if k in fields), None)
     if lab_key and dat_key:
@@ -173,3 +199,23 @@ def _from_struct(path: Path, name: str, fields: dict[str, object]) -> dict[str, 
                               field=name)
         return mk
     return None
+
+
+def _check_toolbox(path: Path, name: str, fields: dict[str, object]) -> None:
+    """A MoCap Toolbox structure's counts agree with its data (error names the field)."""
+    for key in ('markerName', 'data', 'freq'):
+        if key not in fields:
+            raise FormatError(path, 'MoCap Toolbox structure without this field',
+                              field=f'{name}.{key}')
+    labels = _strings(fields['markerName'])
+    if labels is None:
+        raise FormatError(path, 'marker names are not strings', field=f'{name}.markerName')
+    data = np.asarray(fields['data'])
+    n_markers = _scalar(fields.get('nMarkers'))
+    if n_markers is not None and int(n_markers) != len(labels):
+        raise FormatError(path, f'nMarkers = {n_markers:g} but markerName has {len(labels)}'
+                          ' names', field=f'{name}.nMarkers')
+    n_frames = _scalar(fields.get('nFrames'))
+    if n_frames is not None and data.ndim == 2 and int(n_frames) != data.shape[0]:
+        raise FormatError(path, f'nFrames = {n_frames:g} but data has {data.shape[0]} rows',
+                          field=f'{name}.nFrames')
