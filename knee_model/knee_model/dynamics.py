@@ -9,8 +9,9 @@ motion come from the kinetic and potential energy by automatic differentiation:
 * bodies: tibia (shank) and foot (rigid to the tibia, ankle fixed) and the patella disk (with its
   ligament rod); the cruciates, guide, quadriceps and tendon are massless.
 * ``Q_frame``: gravity and the moving femur.  The femur turns about the hip, fixed in the lab
-  (``w = [thigh_angle, thigh_rate, thigh_acc]``, thigh angle from the vertical, + forward, i.e.
-  the femur frame turned by +w[0] about +z); hip translation is neglected (stated assumption:
+  (the exogenous inputs ``w`` of :mod:`knee_model.inputs`: ``thigh_angle_rad``,
+  ``thigh_rate_rad_s``, ``thigh_acc_rad_s2``; thigh angle from the vertical, + forward, i.e. the
+  femur frame turned by it about +z); hip translation is neglected (stated assumption:
   pelvis accelerations in walking are ~0.1-0.3 g and would add a base acceleration term).
   ``w = 0`` is a fixed, vertical femur; the seated test is ``w = [pi/2, 0, 0]``.
   With a prescribed frame angle alpha(t): M qdd = dL/dq - (d2L/dqd dq) qd - (d2L/dqd dalpha)
@@ -50,12 +51,13 @@ import casadi as ca
 import numpy as np
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
+from knee_model import inputs
 from knee_model.linkage import FLEXION_RANGE_RAD, KneeLinkage, cross2, rot
 from knee_model.params import KneeParams, default_params
 
 STATE_NAMES = ('knee_flexion_rad', 'knee_flexion_rate_rad_s')
 INPUT_NAMES = ('quadriceps_length_setpoint_m',)
-EXOGENOUS_NAMES = ('thigh_angle_rad', 'thigh_rate_rad_s', 'thigh_acc_rad_s2')
+EXOGENOUS_NAMES = inputs.NAMES          # the declaration of knee_model.inputs
 
 _SKEW = ca.DM([[0.0, -1.0], [1.0, 0.0]])
 
@@ -85,8 +87,10 @@ def lagrange_terms(bodies: list[Body], z: Any, zd: Any, w: Any, hip: Any,
                    gravity_m_s2: float) -> tuple[Any, Any, Any, Any]:
     """Mass matrix, generalised forces (gravity, moving femur, velocity terms), kinetic and
     potential energy of ``bodies`` whose femur-frame COM/angle depend on ``z``; the femur turns
-    about ``hip`` (fixed in the lab, y up) by ``w[0]`` with rate ``w[1]`` and acceleration ``w[2]``.
+    about ``hip`` (fixed in the lab, y up) by the exogenous inputs ``w`` (:mod:`knee_model.inputs`):
+    angle ``thigh_angle_rad``, rate ``thigh_rate_rad_s``, acceleration ``thigh_acc_rad_s2``.
     """
+    wn = inputs.named(w)
     alpha, alpha_d = ca.SX.sym('alpha'), ca.SX.sym('alpha_d')
     kinetic: Any = 0.0
     potential: Any = 0.0
@@ -100,8 +104,9 @@ def lagrange_terms(bodies: list[Body], z: Any, zd: Any, w: Any, hip: Any,
     dl_dzd = ca.gradient(lag, zd)
     mass = ca.jacobian(dl_dzd, zd)
     force = (ca.gradient(lag, z) - ca.mtimes(ca.jacobian(dl_dzd, z), zd)
-             - ca.jacobian(dl_dzd, alpha) * alpha_d - ca.jacobian(dl_dzd, alpha_d) * w[2])
-    subs = [ca.substitute(e, ca.vertcat(alpha, alpha_d), ca.vertcat(w[0], w[1]))
+             - ca.jacobian(dl_dzd, alpha) * alpha_d - ca.jacobian(dl_dzd, alpha_d) * wn['thigh_acc_rad_s2'])
+    subs = [ca.substitute(e, ca.vertcat(alpha, alpha_d),
+                          ca.vertcat(wn['thigh_angle_rad'], wn['thigh_rate_rad_s']))
             for e in (mass, force, kinetic, potential)]
     return subs[0], subs[1], subs[2], subs[3]
 
@@ -119,7 +124,8 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
 
     (the alpha_d qd terms cancel: d/dt of B alpha_d against dT/dq).
     """
-    alpha, alpha_d, alpha_dd = w[0], w[1], w[2]
+    wn = inputs.named(w)
+    alpha, alpha_d, alpha_dd = wn['thigh_angle_rad'], wn['thigh_rate_rad_s'], wn['thigh_acc_rad_s2']
     mass: Any = 0.0
     coupling: Any = 0.0
     dmass: Any = 0.0
@@ -187,7 +193,7 @@ def rkn4_function(f: ca.Function, nu: int, nw: int, name: str = 'rkn4') -> ca.Fu
 
 class KneeDynamics:
     """1-DOF knee: state ``x = [q, qdot]``, input ``u = [quadriceps_length_setpoint_m]``,
-    exogenous ``w = [thigh_angle_rad, thigh_rate_rad_s, thigh_acc_rad_s2]``.
+    exogenous ``w``: the signals of :mod:`knee_model.inputs` (:data:`~knee_model.inputs.NAMES`).
 
     * :attr:`f` ``casadi.Function('f', [x, u, w], [xdot])`` (smooth);
     * :meth:`step` (RK4, numpy), :attr:`rk4` and :attr:`rkn4` (casadi steps),
@@ -209,7 +215,7 @@ class KneeDynamics:
         self.gravity_m_s2 = float(gravity_m_s2)
         self.actuated = bool(actuated)
         self.hip_position_m = self.params.hip_position_m
-        self.nx, self.nu, self.nw = 2, 1, 3
+        self.nx, self.nu, self.nw = 2, 1, inputs.NW
         self.u_min, self.u_max = self.linkage.quadriceps_length_range_m
         self.du_max = self.params.quadriceps_max_speed_m_s
         self.q_min_rad, self.q_max_rad = FLEXION_RANGE_RAD
@@ -267,7 +273,7 @@ class KneeDynamics:
                 'arm_h_m': arm_h, 'moment_nm': -f_q * arm_q + f_h * arm_h}
 
     def _build(self) -> None:
-        x, u, w = ca.SX.sym('x', 2), ca.SX.sym('u', 1), ca.SX.sym('w', 3)
+        x, u, w = ca.SX.sym('x', 2), ca.SX.sym('u', 1), inputs.symbol()
         q, qd = x[0], x[1]
         pose = self.linkage.pose_sx(q)
         self._patella_angle0 = float(self.linkage.pose_function(q=0.0)['patella_angle_rad'])
@@ -282,8 +288,8 @@ class KneeDynamics:
         self.mass_function = ca.Function('mass', [q], [mass])
         self.energy_function = ca.Function(
             'energy', [x, w], [kinetic + potential + self.passive_potential(q)], ['x', 'w'], ['energy_j'])
-        self.rk4 = rk4_function(self.f, 2, 1, 3)
-        self.rkn4 = rkn4_function(self.f, 1, 3)
+        self.rk4 = rk4_function(self.f, 2, 1, inputs.NW)
+        self.rkn4 = rkn4_function(self.f, 1, inputs.NW)
         # outputs: free bodies of patella and tibia, in casadi (one compiled call in the node)
         f_ext, r_ext, qdd_in = ca.SX.sym('f_ext', 2), ca.SX.sym('r_ext', 2), ca.SX.sym('qdd')
         general = self._output_exprs(x, u, w, pose, mus, q_pass, f_ext, r_ext, qdd_in)
@@ -298,8 +304,8 @@ class KneeDynamics:
                                            ['x', 'u', 'w'], list(self.output_names))
         self.output_vector_function = ca.Function('output_vector', [x, u, w], [own], ['x', 'u', 'w'], ['y'])
         # static set-point: qdd(q, 0, u, w) = 0 solved for u
-        pq = ca.SX.sym('pq', 4)
-        res = ca.substitute(qdd, ca.vertcat(x, w), ca.vertcat(pq[0], 0.0, pq[1:4]))
+        pq = ca.SX.sym('pq', 1 + inputs.NW)                     # [q, w]
+        res = ca.substitute(qdd, ca.vertcat(x, w), ca.vertcat(pq[0], 0.0, pq[1:]))
         self._static_solver: ca.Function | None = ca.rootfinder(
             'static_u', 'newton', ca.Function('r', [u, pq], [res]),
             {'abstol': 1e-12, 'max_iter': 100}) if self.actuated else None
@@ -311,7 +317,7 @@ class KneeDynamics:
                                    np.asarray(w, float), float(dt))).ravel()
 
     def trajectory_function(self, n_steps: int, substeps: int = 1, method: str = 'rk4') -> ca.Function:
-        """``F(x0, U (1 x n), W (3 x n), dt) -> X (2 x n)``: ``n_steps`` steps of ``dt`` (each
+        """``F(x0, U (1 x n), W (nw x n), dt) -> X (2 x n)``: ``n_steps`` steps of ``dt`` (each
         split in ``substeps``) in one casadi call (``mapaccum``); column k of X is the state after
         step k.  ``method``: ``'rk4'`` (classical, :attr:`rk4`) or ``'rkn4'`` (fourth-order
         Runge-Kutta-Nystroem, :attr:`rkn4`: a quarter fewer operations per step; 1e-5 deg from RK4
@@ -321,13 +327,14 @@ class KneeDynamics:
         if method not in steppers:
             raise ValueError(f'trajectory_function: method must be one of {sorted(steppers)}, got {method!r}')
         stepper = steppers[method]
-        x, u, w, dt = ca.SX.sym('x', 2), ca.SX.sym('u', 1), ca.SX.sym('w', 3), ca.SX.sym('dt')
+        x, u, w, dt = ca.SX.sym('x', 2), ca.SX.sym('u', 1), inputs.symbol(), ca.SX.sym('dt')
         xs = x
         for _ in range(int(substeps)):
             xs = stepper(xs, u, w, dt / substeps)
         one = ca.Function('step', [x, ca.vertcat(u, w, dt)], [xs])
         acc = one.mapaccum('traj', int(n_steps))
-        x0, U, W, h = ca.MX.sym('x0', 2), ca.MX.sym('U', 1, n_steps), ca.MX.sym('W', 3, n_steps), ca.MX.sym('dt')
+        x0, U, h = ca.MX.sym('x0', 2), ca.MX.sym('U', 1, n_steps), ca.MX.sym('dt')
+        W = ca.MX.sym('W', inputs.NW, n_steps)
         out = acc(x0, ca.vertcat(U, W, ca.repmat(h, 1, n_steps)))
         suffix = '' if method == 'rk4' else f'_{method}'
         return ca.Function(f'knee_trajectory_{int(n_steps)}{suffix}', [x0, U, W, h], [out],
@@ -341,7 +348,7 @@ class KneeDynamics:
         """Set-point (m) that holds the knee at rest at ``q_rad`` (femur motion ``w``)."""
         if not self.actuated:
             raise ValueError('input_for_static: the passive knee has no input')
-        w = np.zeros(3) if w is None else np.asarray(w, float)
+        w = inputs.zeros() if w is None else inputs.check(w, 'input_for_static')
         assert self._static_solver is not None          # built by _build for an actuated knee
         guess = float(self.linkage.pose_function(q=float(q_rad))['quadriceps_length_m'])
         sol = float(self._static_solver(guess, np.r_[float(q_rad), w]))
@@ -356,7 +363,8 @@ class KneeDynamics:
         p = self.params
         q, qd = x[0], x[1]
         hip = ca.DM(self.hip_position_m)
-        alpha, alpha_d, alpha_dd = w[0], w[1], w[2]
+        wn = inputs.named(w)
+        alpha, alpha_d, alpha_dd = wn['thigh_angle_rad'], wn['thigh_rate_rad_s'], wn['thigh_acc_rad_s2']
 
         def abs_acc(point: Any) -> Any:
             jac = ca.jacobian(point, q)
@@ -553,8 +561,8 @@ class PassiveKnee:
 
     def mass_sx(self, q: Any) -> Any:
         """Generalised inertia (kg m^2)."""
-        qd, w = ca.SX.sym('qd'), ca.SX.sym('w', 3)
-        return ca.substitute(self._terms(q, qd, w)[0], ca.vertcat(qd, w), ca.DM.zeros(4))
+        qd, w = ca.SX.sym('qd'), inputs.symbol()
+        return ca.substitute(self._terms(q, qd, w)[0], ca.vertcat(qd, w), ca.DM.zeros(1 + inputs.NW))
 
     def passive_force_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         """Generalised force of gravity, femur motion, velocity terms and the passive moment (N m)."""

@@ -2,9 +2,11 @@
 
 Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
 
-* subscribes ``/mocap/vicon/joint_states`` (``<side>_thigh_inclination`` -> femur motion ``w``;
-  without it the femur stays vertical and fixed), and the command: ``/knee/quadriceps_length_cmd``
-  (healthy) or ``/orthosis/screw_length_cmd`` (orthosis), std_msgs/Float64, metres;
+* subscribes ``/mocap/vicon/joint_states`` (``<side>_thigh_inclination`` -> the femur-motion
+  signals of :mod:`knee_model.inputs` through :class:`knee_model.plant.ThighInput` and
+  ``Plant.set_inputs``; without it the femur stays vertical and fixed), and the command:
+  ``/knee/quadriceps_length_cmd`` (healthy) or ``/orthosis/screw_length_cmd`` (orthosis),
+  std_msgs/Float64, metres;
 * integrates at ``integration_rate_hz`` (RK4; the steps of one publish period in one compiled
   call) and publishes ``/knee/joint_states`` (and ``/orthosis/joint_states`` in orthosis mode) at
   ``publish_rate_hz``, stamped with the plant's time: each timer callback integrates whole publish
@@ -157,7 +159,7 @@ def make_node_class() -> type:
             while self._frames and self._frames[0][0] <= start:
                 t_ns, angle, rate = self._frames.pop(0)
                 if self.thigh.update(t_ns * 1e-9, angle, rate):
-                    self.plant.w = self.thigh.w.copy()
+                    self.plant.set_inputs(self.thigh.values)
             self._command_pending = False
             self._step_and_publish(1)
 
@@ -200,7 +202,7 @@ def make_node_class() -> type:
                 self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                        throttle_duration_sec=1.0)
                 return
-            self.plant.w = self.thigh.w.copy()
+            self.plant.set_inputs(self.thigh.values)
 
         def _publish(self, pub: Any, rows: Any, out: dict[str, float], stamp: Any) -> None:
             names, pos, vel, eff = joint_rows(out, rows)

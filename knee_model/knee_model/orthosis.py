@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
+from knee_model import inputs
 from knee_model.dynamics import Body, PassiveKnee, lagrange_terms, rk4_function
 from knee_model.linkage import cross2, rot
 from knee_model.params import NODE_NAME, ParamSpec, default_config_yaml, read_yaml
@@ -590,7 +591,8 @@ class OrthosisDrive:
 class KneeTerms(Protocol):
     """What :class:`OrthosisDynamics` needs from a 1-DOF knee model (casadi-symbolic).
 
-    ``q`` is knee flexion (rad), ``w = [thigh_angle, thigh_rate, thigh_acc]`` the femur motion.
+    ``q`` is knee flexion (rad), ``w`` the exogenous inputs of :mod:`knee_model.inputs` (the
+    femur motion).
     The knee must be passive here: no muscle drive, only its own passive moments.
     """
 
@@ -636,9 +638,9 @@ class HingeKnee:
         return lagrange_terms([body], z, zd, w, ca.DM(self.hip_position_m), self._g)
 
     def mass_sx(self, q: Any) -> Any:
-        qd, w = ca.SX.sym('qd'), ca.SX.sym('w', 3)
+        qd, w = ca.SX.sym('qd'), inputs.symbol()
         m = self._terms(q, qd, w)[0]
-        return ca.substitute(m, ca.vertcat(qd, w), ca.DM.zeros(4))
+        return ca.substitute(m, ca.vertcat(qd, w), ca.DM.zeros(1 + inputs.NW))
 
     def passive_force_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         return self._terms(q, qdot, w)[1]
@@ -674,8 +676,8 @@ class OrthosisDynamics:
     * input ``u = [screw_length_setpoint_m]`` tracked by the drive's position loop inside the plant
       (motor speed and torque smoothly saturated at the motor's limits, set-point clamped to the
       stroke, elastic end stops at the stroke ends),
-    * exogenous ``w = [thigh_angle_rad, thigh_rate_rad_s, thigh_acc_rad_s2]`` (femur turning about
-      the hip, fixed in the lab; zeros = fixed femur, vertical),
+    * exogenous ``w``: the signals of :mod:`knee_model.inputs` (femur turning about the hip,
+      fixed in the lab; :func:`knee_model.inputs.zeros` = fixed femur, vertical),
     * ``f : casadi.Function('f', [x, u, w], [xdot])`` smooth, ``output_function`` (casadi, same
       inputs, one output per name in ``output_names``: orthosis outputs and the knee's outputs
       under the strap loads), ``constraint_outputs`` (for the MPC), ``step``, ``outputs``,
@@ -695,7 +697,7 @@ class OrthosisDynamics:
     flexion_index = 0
     flexion_rate_index = 1
     input_names = ('screw_length_setpoint_m',)
-    exogenous_names = ('thigh_angle_rad', 'thigh_rate_rad_s', 'thigh_acc_rad_s2')
+    exogenous_names = inputs.NAMES          # the declaration of knee_model.inputs
 
     def __init__(self, knee_params: Any, orthosis_params: OrthosisParams | None = None,
                  knee: KneeTerms | None = None, gravity_m_s2: float = STANDARD_GRAVITY_M_S2):
@@ -712,14 +714,14 @@ class OrthosisDynamics:
         self.hinge_min_rad = float(self.linkage.hinge_angle(self.u_min))
         self.hinge_max_rad = float(self.linkage.hinge_angle(self.u_max))
         self.linkage.check_range(self.hinge_min_rad, self.hinge_max_rad)
-        self.nx, self.nu, self.nw = 6, 1, 3
+        self.nx, self.nu, self.nw = 6, 1, inputs.NW
         self._static_solver: ca.Function | None = None
         self._build()
 
     # ------------------------------------------------------------------------------------
     def _build(self) -> None:
         p, lk, drv = self.params, self.linkage, self.drive
-        x, u, w = ca.SX.sym('x', 6), ca.SX.sym('u', 1), ca.SX.sym('w', 3)
+        x, u, w = ca.SX.sym('x', 6), ca.SX.sym('u', 1), inputs.symbol()
         q, qd, th, thd, d, dd = (x[i] for i in range(6))
         zo, zod = ca.vertcat(th, d), ca.vertcat(thd, dd)
         hip = ca.DM(self.knee.hip_position_m)
@@ -859,7 +861,7 @@ class OrthosisDynamics:
         self._f_energy = ca.Function('energy', [x, w], [t_o + v_o, v_strap + self._end_stop_energy(s), e_knee])
 
         # RK4 substep (the same step as KneeDynamics.rk4)
-        self._rk4 = rk4_function(self.f, 6, 1, 3)
+        self._rk4 = rk4_function(self.f, 6, 1, inputs.NW)
 
     def _end_stop_energy(self, s: Any) -> Any:
         p = self.params
@@ -914,21 +916,20 @@ class OrthosisDynamics:
     def energy(self, x: np.ndarray, w: np.ndarray | None = None) -> dict[str, float]:
         """Mechanical energy (J, lab frame, hip fixed): orthosis bodies incl. rotor, strap and end
         stop springs, knee (if the knee model provides ``energy_sx``)."""
-        ww = np.zeros(3) if w is None else np.asarray(w, dtype=float)
+        ww = inputs.zeros() if w is None else np.asarray(w, dtype=float)
         e_o, e_s, e_k = (float(v) for v in self._f_energy(np.asarray(x, dtype=float), ww))
         return {'orthosis_j': e_o, 'springs_j': e_s, 'knee_j': e_k, 'total_j': e_o + e_s + e_k}
 
     def static_equilibrium(self, q_rad: float, w: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """State (at rest) and screw set-point holding the knee at q statically under gravity and
-        femur pose w (its angle; rates are ignored): solves qdd = thetadd = ddd = 0 for
-        (theta, d, u) by Newton's method, with continuation in q from extension if the direct
-        solve fails."""
+        femur pose w (its pose: rates and accelerations are ignored, :func:`knee_model.inputs.
+        at_rest`): solves qdd = thetadd = ddd = 0 for (theta, d, u) by Newton's method, with
+        continuation in q from extension if the direct solve fails."""
         if not math.isfinite(q_rad):
             raise ValueError(f'OrthosisDynamics: knee flexion {q_rad!r} is not finite')
-        ww = np.zeros(3) if w is None else np.asarray(w, dtype=float).reshape(-1)
-        ww = np.array([ww[0], 0.0, 0.0])
+        ww = inputs.at_rest(w)
         if self._static_solver is None:
-            unk, qs, ws = ca.SX.sym('unk', 3), ca.SX.sym('q'), ca.SX.sym('w', 3)
+            unk, qs, ws = ca.SX.sym('unk', 3), ca.SX.sym('q'), inputs.symbol()
             xs = ca.vertcat(qs, 0.0, unk[0], 0.0, unk[1], 0.0)
             acc = self.f(xs, unk[2], ws)
             res = ca.Function('res', [unk, ca.vertcat(qs, ws)], [ca.vertcat(acc[1], acc[3], acc[5])])

@@ -20,6 +20,7 @@ from typing import Any
 import matplotlib
 import numpy as np
 
+from knee_model import inputs
 from knee_model.orthosis import (HingeKnee, OrthosisDrive, OrthosisDynamics, OrthosisLinkage,
                                  OrthosisParams, load_orthosis_params)
 from knee_model.params import WINTER_SHANK_COM_FROM_PROXIMAL, WINTER_SHANK_GYRATION_PER_LENGTH
@@ -105,7 +106,7 @@ def _held_outputs(m: OrthosisDynamics, qs_rad: np.ndarray) -> list[dict[str, flo
     out = []
     for q in qs_rad:
         x, u = m.static_equilibrium(float(q))
-        out.append({**m.outputs(x, u, np.zeros(3)), 'hinge_minus_knee_deg': math.degrees(x[2] - q)})
+        out.append({**m.outputs(x, u, inputs.zeros()), 'hinge_minus_knee_deg': math.degrees(x[2] - q)})
     return out
 
 
@@ -132,7 +133,7 @@ def fig_sliding(p: OrthosisParams, out: Path) -> Path:
         sl = []
         for q in qs:
             x, u = m.static_equilibrium(float(q))
-            sl.append(m.outputs(x, u, np.zeros(3))['cuff_sliding_m'])
+            sl.append(m.outputs(x, u, inputs.zeros())['cuff_sliding_m'])
         ax.plot(np.degrees(qs), np.array(sl) * 1e3, 'o', color=f'C{i}', ms=4, label=f'model, e = {e * 1e3:.0f} mm')
         ax.plot(np.degrees(qs), 2 * e * np.sin(qs / 2) * 1e3, '-', color=f'C{i}', lw=1)
     ax.set_xlabel('knee flexion (deg)')
@@ -150,10 +151,10 @@ def fig_step(p: OrthosisParams, out: Path) -> Path:
     dt, n = 0.002, 300
     rows = []
     for i in range(n):
-        o = m.outputs(x, u, np.zeros(3))
+        o = m.outputs(x, u, inputs.zeros())
         rows.append((i * dt, x[0], o['hinge_angle_rad'], o['motor_speed_rad_s'], o['motor_torque_nm'],
                      o['shank_strap_force_n'], o['cuff_sliding_m']))
-        x = m.step(x, u, np.zeros(3), dt)
+        x = m.step(x, u, inputs.zeros(), dt)
     r = np.array(rows)
     fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     axs[0].plot(r[:, 0], np.degrees(r[:, 2]), label='orthosis hinge')

@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from scipy import signal
 
+from knee_model import inputs
 from knee_model.compiled import PlantStepper
 from knee_model.dynamics import KneeDynamics
 from knee_model.params import KneeParams
@@ -64,7 +65,9 @@ def joint_rows(outputs: dict[str, float], rows: tuple[tuple[str, str, str | None
 
 
 class ThighInput:
-    """Femur motion ``w = [angle, rate, acc]`` from thigh-inclination samples.
+    """The femur-motion signals of :mod:`knee_model.inputs` (``thigh_angle_rad``,
+    ``thigh_rate_rad_s``, ``thigh_acc_rad_s2``) from thigh-inclination samples: :attr:`values`
+    (name -> value) and :attr:`w` (the vector, in the declared order).
 
     The rate is taken from the sample when it carries one (JointState velocity), else it is the
     backward difference of the angle; the acceleration is the backward difference of the rate,
@@ -77,7 +80,9 @@ class ThighInput:
         self.b, self.a = signal.butter(2, cutoff_hz, fs=rate_hz)
         self._zi = signal.lfilter_zi(self.b, self.a) * 0.0
         self._last: tuple[float, float, float] | None = None   # t, angle, rate
-        self.w = np.zeros(3)
+        self.values: dict[str, float] = {'thigh_angle_rad': 0.0, 'thigh_rate_rad_s': 0.0,
+                                         'thigh_acc_rad_s2': 0.0}
+        self.w = inputs.vector(self.values, 'thigh input')
 
     def update(self, t_s: float, angle_rad: float, rate_rad_s: float | None = None) -> bool:
         """Feed one sample; False if rejected."""
@@ -87,7 +92,7 @@ class ThighInput:
         if self._last is None:
             rate = 0.0 if rate_rad_s is None else float(rate_rad_s)
             self._last = (t_s, angle_rad, rate)
-            self.w = np.array([angle_rad, rate, 0.0])
+            self._set(angle_rad, rate, 0.0)
             return True
         t0, a0, r0 = self._last
         dt = t_s - t0
@@ -95,12 +100,21 @@ class ThighInput:
             return False
         rate = (angle_rad - a0) / dt if rate_rad_s is None else float(rate_rad_s)
         acc_raw = (rate - r0) / dt
-        if self._zi is not None and not np.any(self._zi):
-            self._zi = signal.lfilter_zi(self.b, self.a) * acc_raw
-        acc, self._zi = signal.lfilter(self.b, self.a, [acc_raw], zi=self._zi)
+        zi = self._zi
+        if zi is not None and not np.any(zi):
+            zi = signal.lfilter_zi(self.b, self.a) * acc_raw
+        acc, zi = signal.lfilter(self.b, self.a, [acc_raw], zi=zi)
+        if not math.isfinite(float(acc[0])):        # an overflowing difference: not a sample
+            return False
+        self._zi = zi
         self._last = (t_s, angle_rad, rate)
-        self.w = np.array([angle_rad, rate, float(acc[0])])
+        self._set(angle_rad, rate, float(acc[0]))
         return True
+
+    def _set(self, angle_rad: float, rate_rad_s: float, acc_rad_s2: float) -> None:
+        self.values = {'thigh_angle_rad': float(angle_rad), 'thigh_rate_rad_s': float(rate_rad_s),
+                       'thigh_acc_rad_s2': float(acc_rad_s2)}
+        self.w = inputs.vector(self.values, 'thigh input')
 
 
 @dataclass
@@ -113,7 +127,12 @@ class CommandCheck:
 
 class Plant:
     """Knee model (healthy) or knee + orthosis (orthosis mode) integrated at ``integration_rate_hz``
-    and read out at ``publish_rate_hz`` (one :meth:`advance` per publish period)."""
+    and read out at ``publish_rate_hz`` (one :meth:`advance` per publish period).
+
+    The exogenous inputs (:mod:`knee_model.inputs`) are held in :attr:`w`, set by name through
+    :meth:`set_inputs` (:attr:`input_names`: their declared order)."""
+
+    input_names: tuple[str, ...] = inputs.NAMES
 
     def __init__(self, params: KneeParams | None, mode: str = 'healthy', integration_rate_hz: float = 1000.0,
                  publish_rate_hz: float = 250.0, initial_flexion_rad: float = 0.0873,
@@ -134,7 +153,10 @@ class Plant:
                 model = OrthosisDynamics(params)
         self.model = model
         self.u_min, self.u_max = float(model.u_min), float(model.u_max)
-        self.w = np.zeros(3)
+        if tuple(getattr(model, 'exogenous_names', inputs.NAMES)) != inputs.NAMES or int(model.nw) != inputs.NW:
+            raise ValueError(f'plant: the model {type(model).__name__} does not take the exogenous inputs '
+                             f'of knee_model.inputs ({", ".join(inputs.NAMES)})')
+        self.w = inputs.zeros()
         self.x = np.asarray(model.initial_state(float(initial_flexion_rad)), float)
         self.u = np.asarray(model.input_for_static(float(initial_flexion_rad), self.w), float).ravel()
         self.time_s = 0.0
@@ -176,6 +198,12 @@ class Plant:
         if st.compiled.compiled:
             self.stepper = st                   # atomic swap; the next advance uses it
         self.compile_note = st.compiled.note
+
+    def set_inputs(self, values: Mapping[str, float]) -> None:
+        """Hold the exogenous inputs ``values`` (signal name -> SI value, every declared signal,
+        :func:`knee_model.inputs.vector`) from the next :meth:`advance`; a missing, unknown or
+        non-finite signal is a :class:`knee_model.inputs.InputError` and the inputs are kept."""
+        self.w = inputs.vector(values, 'plant inputs')
 
     def set_command(self, value: float) -> CommandCheck:
         """Accept a set-point (m) if finite and inside [u_min, u_max]; otherwise keep the last."""

@@ -1,0 +1,146 @@
+"""One declaration of the exogenous inputs (knee_model.inputs): the models, the plant and the
+model node take their input vector from it, and a missing or NaN named input is a clear error."""
+from __future__ import annotations
+
+import math
+import re
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from knee_model import inputs
+from knee_model.compiled import PlantStepper
+from knee_model.dynamics import KneeDynamics, PassiveKnee
+from knee_model.model_node import make_node_class
+from knee_model.orthosis import OrthosisDynamics
+from knee_model.params import default_params
+from knee_model.plant import Plant, ThighInput
+
+UNITS = ('rad', 'rad_s', 'rad_s2', 'm', 'm_s', 'm_s2', 'n', 'nm')
+
+
+def _values(**changes: float) -> dict[str, float]:
+    v = {name: 0.1 * (i + 1) for i, name in enumerate(inputs.NAMES)}
+    v.update(changes)
+    return v
+
+
+def test_the_declaration_is_ordered_unit_named_and_sized() -> None:
+    assert inputs.NW == len(inputs.SIGNALS) == len(inputs.NAMES) == len(set(inputs.NAMES))
+    assert inputs.NAMES[:3] == ('thigh_angle_rad', 'thigh_rate_rad_s', 'thigh_acc_rad_s2')
+    for i, s in enumerate(inputs.SIGNALS):
+        assert inputs.INDEX[s.name] == inputs.index(s.name) == i
+        assert re.fullmatch(r'[a-z0-9_]+', s.name) and any(s.name.endswith('_' + u) for u in UNITS), s.name
+        assert s.unit and s.description
+    assert inputs.zeros().shape == (inputs.NW,) and not inputs.zeros().any()
+    assert inputs.symbol().shape == (inputs.NW, 1)
+
+
+def test_models_plant_and_stepper_take_the_declared_inputs() -> None:
+    knee = KneeDynamics()
+    orth = OrthosisDynamics(default_params())
+    for model in (knee, orth):
+        assert model.exogenous_names == inputs.NAMES
+        assert model.nw == inputs.NW == int(model.f.size1_in(2))
+        assert int(model.output_function.size1_in(2)) == inputs.NW
+    assert int(knee.trajectory_function(3).size1_in(2)) == inputs.NW
+    assert PlantStepper(knee, 4, compile_c=False).nw == inputs.NW
+    for mode, model in (('healthy', knee), ('orthosis', orth)):
+        plant = Plant(None, mode, 1000.0, 250.0, 0.1, model=model)
+        assert plant.input_names == inputs.NAMES and plant.w.shape == (inputs.NW,)
+        plant.set_inputs(_values())
+        assert np.array_equal(plant.w, [_values()[n] for n in inputs.NAMES])
+    ti = ThighInput()
+    assert tuple(ti.values) == inputs.NAMES and ti.w.shape == (inputs.NW,)
+
+
+def test_missing_unknown_or_nan_inputs_are_clear_errors() -> None:
+    name = inputs.NAMES[-1]
+    missing = _values()
+    missing.pop(name)
+    with pytest.raises(inputs.InputError, match=f"plant inputs: exogenous input '{name}' missing"):
+        inputs.vector(missing, 'plant inputs')
+    with pytest.raises(inputs.InputError, match=f'{name} is not finite'):
+        inputs.vector(_values(**{name: math.nan}))
+    with pytest.raises(inputs.InputError, match="unknown exogenous input 'hip_x_mm'"):
+        inputs.vector(dict(_values(), hip_x_mm=0.0))
+    with pytest.raises(inputs.InputError, match='not a number'):
+        inputs.vector(_values(**{name: 'fast'}))            # type: ignore[arg-type]
+    with pytest.raises(inputs.InputError, match=f'{inputs.NAMES[0]} is not finite'):
+        inputs.check([math.inf] + [0.0] * (inputs.NW - 1))
+    with pytest.raises(inputs.InputError, match=f'{inputs.NW + 1} values'):
+        inputs.check(np.zeros(inputs.NW + 1))
+    with pytest.raises(inputs.InputError, match="unknown exogenous input 'thigh_angle_deg'"):
+        inputs.named(inputs.zeros())['thigh_angle_deg']
+    with pytest.raises(inputs.InputError, match='differ in length'):
+        inputs.matrix({n: np.zeros(3 + (i == 0)) for i, n in enumerate(inputs.NAMES)})
+    # the plant keeps its inputs when refused
+    plant = Plant(default_params(), 'healthy', 1000.0, 250.0, 0.1)
+    plant.set_inputs(_values())
+    before = plant.w.copy()
+    for bad in (missing, _values(**{name: math.nan})):
+        with pytest.raises(inputs.InputError):
+            plant.set_inputs(bad)
+        assert np.array_equal(plant.w, before)
+    with pytest.raises(ValueError, match='not finite'):
+        KneeDynamics().input_for_static(0.3, [math.nan] * inputs.NW)
+
+
+def test_named_access_reads_the_declared_positions() -> None:
+    w = inputs.symbol()
+    wn = inputs.named(w)
+    for i, name in enumerate(inputs.NAMES):
+        assert ca.is_equal(wn[name], w[i])
+    v = np.arange(inputs.NW, dtype=float)
+    assert [inputs.named(v)[n] for n in inputs.NAMES] == list(v)
+    assert inputs.as_dict(v) == dict(zip(inputs.NAMES, v))
+    rest = inputs.at_rest(v + 1.0)
+    for s, r, x in zip(inputs.SIGNALS, rest, v + 1.0):
+        assert r == (x if s.held_at_rest else 0.0)
+    m = inputs.matrix({n: np.full(4, float(i)) for i, n in enumerate(inputs.NAMES)})
+    assert m.shape == (4, inputs.NW) and np.array_equal(m[2], np.arange(inputs.NW))
+    # the passive knee and the full knee read the same signals: the same mass with any w
+    assert float(PassiveKnee().dynamics.mass_function(0.4)) == pytest.approx(
+        float(KneeDynamics().mass_function(0.4)))
+
+
+def test_recorded_inputs_of_a_side_follow_the_declaration() -> None:
+    class Angles:
+        sides = ('left',)
+        thigh_inclination_rad = {'left': np.array([0.1, 0.2])}
+        thigh_rate_rad_s = {'left': np.array([1.0, 2.0])}
+        thigh_acc_rad_s2 = {'left': np.array([3.0, 4.0])}
+
+    rec = inputs.recorded(Angles(), 'left')
+    assert tuple(rec) == inputs.NAMES
+    assert np.array_equal(inputs.matrix(rec)[1], [0.2, 2.0, 4.0])
+    with pytest.raises(inputs.InputError, match="side 'right' not in the recording"):
+        inputs.recorded(Angles(), 'right')
+
+
+def test_model_node_input_vector_comes_from_the_declaration() -> None:
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    node = make_node_class()(context=ctx, parameter_overrides=[Parameter('compile_plant', value=False),
+                                                               Parameter('side', value='left')])
+    try:
+        assert node.plant.input_names == inputs.NAMES and node.plant.w.shape == (inputs.NW,)
+        msg = JointState()
+        msg.header.stamp.sec = 1
+        msg.name = ['left_thigh_inclination']
+        msg.position, msg.velocity = [0.3], [0.5]
+        node._on_vicon(msg)
+        expected = inputs.vector({'thigh_angle_rad': 0.3, 'thigh_rate_rad_s': 0.5, 'thigh_acc_rad_s2': 0.0})
+        assert np.array_equal(node.plant.w, expected)
+        msg.header.stamp.sec = 2
+        msg.position = [math.nan]
+        node._on_vicon(msg)                      # rejected (not finite): the inputs are kept
+        assert np.array_equal(node.plant.w, expected)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
