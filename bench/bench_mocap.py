@@ -42,8 +42,13 @@ def machine_info() -> str:
                                    'ezc3d': getattr(ezc3d, '__version__', '?')})
 
 
-def tile_sample(out: Path, minutes: float) -> int:
-    """Write a tiled copy of the bundled sample lasting ``minutes``; returns its frame count."""
+def tile_sample(out: Path, minutes: float, shift: bool = True) -> int:
+    """Write a tiled copy of the bundled sample lasting ``minutes``; returns its frame count.
+
+    ``shift``: each tile's markers move forward by the distance walked in one tile (continuous
+    trajectories; after the first tile the feet are no longer over the force plates).  Without
+    it the walk repeats over the same plates, so every tile has real plate contacts (kinetics).
+    """
     c = ezc3d.c3d(str(bundled_recording()))
     pts = c['data']['points']                       # (4, markers, frames), mm
     analogs = c['data']['analogs']                  # (1, channels, frames * ratio)
@@ -55,6 +60,8 @@ def tile_sample(out: Path, minutes: float) -> int:
     ok = np.all(np.isfinite(pts[:3, :, [0, -1]]), axis=(0, 2)) & np.any(pts[:3, :, 0] != 0, axis=0)
     step = np.nanmean(pts[:3, ok, -1] - pts[:3, ok, 0], axis=1) * (n0 / (n0 - 1))
     step[2] = 0.0                                   # no vertical drift
+    if not shift:
+        step[:] = 0.0
     big = np.concatenate([pts[:, :, :] + np.r_[step * k, 0.0][:, None, None] for k in range(tiles)], axis=2)
     n = int(round(minutes * 60.0 * rate))
     big = big[:, :, :n]

@@ -1,16 +1,30 @@
 """Ground reactions from force plates: per plate, at the point rate, and per foot.
 
 Sources
-    * C3D ``FORCE_PLATFORM`` TYPE 1, 2, 3 and 4 (the C3D user guide's definitions).  The file is
-      read a second time with ezc3d (``extract_forceplat_data=True``) after the reader's structural
-      checks (:func:`knee_mocap.readers.c3d.check_size` / ``check_parameters``) and after this
-      module's own checks of the ``FORCE_PLATFORM`` parameters (ezc3d throws, or computes zeros,
-      on inconsistent ones).  What is ezc3d's and what is this module's:
+    * C3D ``FORCE_PLATFORM`` TYPE 1, 2, 3 and 4 (the C3D user guide's definitions).  After the
+      reader's structural checks (:func:`knee_mocap.readers.c3d.check_size` /
+      ``check_parameters``) the file is read once more with ezc3d, plainly (header, parameters,
+      analog channels; ``extract_forceplat_data=False``), and this module checks the
+      ``FORCE_PLATFORM`` parameters itself (ezc3d throws, or computes zeros, on inconsistent
+      ones).  ezc3d 1.7 has no way to read the parameters without the data, so the analogs come
+      from that read, not from a loaded Recording.  What is ezc3d's and what is this module's:
 
-      - ezc3d: the analog scaling ``(raw - OFFSET) * SCALE * GEN_SCALE``, and for TYPE 2 and 4
-        the wrench at the plate's surface centre (``CAL_MATRIX`` for TYPE 4, the ``ORIGIN``
-        transfer, the rotation from the ``CORNERS``).  Checked against the c3d.org sample10
-        spreadsheet (TYPE-4.XLS) and between its TYPE-2 and TYPE-4 files (test_forceplate.py).
+      - ezc3d: reading the file, and the analog scaling ``(raw - OFFSET) * SCALE * GEN_SCALE``.
+        It stays the reference for the TYPE 2 and 4 wrench: test_forceplate.py asserts that
+        ezc3d's own ``extract_forceplat_data=True`` output (force, moment, COP and Tz) equals
+        this module's to 1e-6 of each quantity's peak (measured: below 1e-14) on the Vicon walk
+        and stairs trials and the four sample10 files.
+      - this module, vectorised with numpy (:func:`plate_wrench_type24`): the TYPE 2 and 4
+        wrench at the plate's surface centre, with ezc3d 1.7's ``ForcePlatform`` arithmetic
+        (``CAL_MATRIX`` for TYPE 4, the ``ORIGIN`` transfer and its sign rule, the rotation
+        from the ``CORNERS``; checked against the c3d.org sample10 spreadsheet TYPE-4.XLS and
+        between its TYPE-2 and TYPE-4 files).  Not ezc3d's extraction because of its speed: its
+        Python wrapper converts each analog sample's force, moment, COP and Tz one 3x1 matrix
+        at a time; on bench/bench_mocap.py's 10-minute walk (3 plates, 600,000 samples each)
+        ``ezc3d.c3d(path, extract_forceplat_data=True)`` took 42.8 s against 10.9 s for the
+        plain read of the same file, and the numpy arithmetic 0.4 s (2-core VM, shared).  Where
+        ezc3d reads a CAL_MATRIX with a first dimension other than 6 with a stride of 6, this
+        module takes the ``[:6, :6, plate]`` block.
       - this module, where ezc3d 1.7 is wrong or silent: TYPE 1 (ezc3d returns the moment with
         the wrong sign, ``F x CoP - Tz``; here ``M = CoP x F + Tz``), TYPE 3 (ezc3d negates the
         whole ORIGIN when its z is positive, which mirrors the sensor offsets a, b and so the
@@ -405,9 +419,11 @@ def _c3d_plate_params(path: Path, params: dict, n_analog: int) -> list[dict[str,
             raise FormatError(path, f'plate {i + 1}: too few CORNERS/ORIGIN values',
                               field='FORCE_PLATFORM:CORNERS')
         # ezc3d's array is (3, 4, n) for CORNERS and (3, n) for ORIGIN (C3D column order)
+        # otherwise the values in the file's order, as ezc3d reads them
         c = corners.reshape(3, 4, -1)[:, :, i].T if corners.ndim == 3 else \
-            corners.reshape(-1)[12 * i:12 * i + 12].reshape(4, 3)
-        o = origin.reshape(3, -1)[:, i] if origin.ndim == 2 else origin.reshape(-1)[3 * i:3 * i + 3]
+            corners.ravel(order='F')[12 * i:12 * i + 12].reshape(4, 3)
+        o = origin.reshape(3, -1)[:, i] if origin.ndim == 2 else \
+            origin.ravel(order='F')[3 * i:3 * i + 3]
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(o))):
             raise FormatError(path, f'plate {i + 1}: CORNERS/ORIGIN not finite',
                               field='FORCE_PLATFORM:CORNERS')
@@ -417,9 +433,9 @@ def _c3d_plate_params(path: Path, params: dict, n_analog: int) -> list[dict[str,
             raise FormatError(path, f'plate {i + 1}: the corners do not span a plate',
                               field='FORCE_PLATFORM:CORNERS') from None
         m: np.ndarray | None = None
-        if typ == 4:
-            if cal is None or cal.ndim < 2 or cal.size < 36 * (i + 1) or \
-                    (cal.ndim == 3 and cal.shape[2] <= i) or cal.shape[0] < 6 or cal.shape[1] < 6:
+        if typ == 4:  # (6, 6, plates) as the C3D user guide and ezc3d want it
+            if cal is None or cal.ndim != 3 or cal.shape[2] <= i or cal.shape[0] < 6 or \
+                    cal.shape[1] < 6:
                 raise FormatError(path, f'plate {i + 1} (TYPE 4): no 6x6 calibration matrix',
                                   field='FORCE_PLATFORM:CAL_MATRIX')
             m = np.asarray(cal, dtype=float).reshape(cal.shape[0], cal.shape[1], -1)[:6, :6, i]
@@ -506,6 +522,31 @@ def _c3d_units(path: Path, params: dict, channels: list[int], typ: int) -> tuple
     return scale, scale
 
 
+def plate_wrench_type24(channels: np.ndarray, origin: np.ndarray, rotation: np.ndarray,
+                        cal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Force and moment (n, 3) in the lab frame, about the plate's surface centre, of a C3D
+    TYPE 2 (``cal`` None) or TYPE 4 plate, as ezc3d 1.7's ``ForcePlatform`` computes them.
+
+    ``channels`` (6, n): Fx Fy Fz Mx My Mz, scaled analog values (``(raw - OFFSET) * SCALE *
+    GEN_SCALE``, ezc3d's ``data['analogs']``); TYPE 4 multiplies them by the 6x6 ``cal``
+    (row = output).  ``origin`` (3,): ``FORCE_PLATFORM:ORIGIN`` in POINT units, the sensor
+    origin seen from the surface centre in plate axes, negated as a whole when its z is positive
+    (ezc3d's rule; AMTI writes the opposite vector).  ``rotation``: plate axes as columns
+    (:class:`PlateGeometry`).  The moment is in the channels' unit (N.<POINT:UNITS>).
+    """
+    o = np.asarray(origin, dtype=float)
+    if o[2] > 0:
+        o = -o
+    # non-finite samples stay non-finite (the loader refuses them), without warnings
+    with np.errstate(invalid='ignore', over='ignore'):
+        raw = np.asarray(channels, dtype=float)
+        if cal is not None:
+            raw = np.asarray(cal, dtype=float) @ raw
+        f_loc = raw[:3].T
+        m_loc = raw[3:].T + np.cross(f_loc, o)  # the moment carried from the sensor to the centre
+        return f_loc @ rotation.T, m_loc @ rotation.T
+
+
 def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
                     cop_margin_m: float = DEFAULT_COP_MARGIN_M) -> GroundReactions:
     """Force plates of a C3D file (see the module docstring); re-reads the file with ezc3d."""
@@ -515,7 +556,7 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
 
     check_size(path)
     check_parameters(path)
-    try:
+    try:  # one read: the wrenches are computed below, not by ezc3d (see the module docstring)
         head = ezc3d.c3d(str(path), extract_forceplat_data=False)
     except Exception as exc:
         raise FormatError(path, f'not a readable C3D file ({type(exc).__name__}: {exc})') from None
@@ -549,13 +590,8 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
     if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
         raise FormatError(path, f'analog rate {analog_rate:g} Hz is not an integer multiple of'
                           f' the point rate {point_rate:g} Hz', field='ANALOG:RATE')
-    try:
-        c3d = ezc3d.c3d(str(path), extract_forceplat_data=any(p['type'] in (2, 4)
-                                                              for p in plates_p))
-    except Exception as exc:  # ezc3d throws RuntimeError/IndexError on inconsistent parameters
-        raise FormatError(path, f'force plates unreadable by ezc3d ({type(exc).__name__}: {exc})',
-                          field='FORCE_PLATFORM') from None
-    analog = np.asarray(c3d['data']['analogs'], dtype=float)[0]
+    analog = np.asarray(head['data']['analogs'], dtype=float)[0]
+    del head
     meta = _analog_meta(params, analog.shape[0])
     scale_word = 0.0
     try:
@@ -573,7 +609,6 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
     integer = scale_word > 0
     gr = GroundReactions(path=path, source='c3d', rate_hz=analog_rate, point_rate_hz=point_rate,
                          plates=[], first_frame=first_frame, threshold_n=threshold_n)
-    ez_plates = c3d['data'].get('platform', [])
     for i, pp in enumerate(plates_p):
         number = i + 1
         length, mscale = _c3d_units(path, params, pp['channels'], pp['type'])
@@ -607,9 +642,8 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
                                            'calibration matrix is zero or singular'))
                 valid[:] = False
         if pp['type'] in (2, 4):
-            ez = ez_plates[i]
-            force = np.asarray(ez['force'], dtype=float).T
-            moment = np.asarray(ez['moment'], dtype=float).T * mscale
+            force, moment = plate_wrench_type24(ch, pp['origin'], rot, pp['cal'])
+            moment = moment * mscale
         elif pp['type'] == 3:
             a, b, az0 = (float(v) * length for v in pp['origin'])
             az0 = -abs(az0)
@@ -1072,10 +1106,30 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
     accepted: dict[str, list[tuple[PlateData, int, int]]] = {s: [] for s in SIDES}
     bad_frames = {s: np.zeros(n, bool) for s in SIDES}
     events: list[GaitEvent] = []
+    vertical: dict[int, np.ndarray] = {}  # per plate, at the analog rate, for the events
+
+    def analog_vertical(p_an: PlateData) -> np.ndarray:
+        if p_an.number not in vertical:
+            v = p_an.vertical_n
+            vertical[p_an.number] = np.where(np.isfinite(v), v, 0.0)
+        return vertical[p_an.number]
+
     for p_an, p in zip(grf.plates, pr.plates):
         # a contact: a run of frames loaded or not known (invalid) on this plate; an invalid
         # frame could hide a load, so it joins the run and makes it excluded
-        for a, b in _runs(p.loaded | ~p.valid):
+        runs = _runs(p.loaded | ~p.valid)
+        # the feet over this plate, per frame of the whole recording: computed once per plate
+        # and side, not per contact (a 10-minute walk has hundreds of contacts per plate)
+        if not runs or p.side is not None:
+            info: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        elif p.geometry is None:  # no outline: the COP's foot
+            info = {s: _foot_at_cop(rec, p, s, DEFAULT_COP_FOOT_DISTANCE_M,
+                                    max_foot_speed_m_s, max_foot_height_m) for s in SIDES}
+        else:
+            info = {s: _foot_inside(rec, p.geometry, s, outline_margin_m, max_foot_speed_m_s,
+                                    max_foot_height_m) for s in SIDES}
+        elsewhere: dict[str, np.ndarray] = {}
+        for a, b in runs:
             def exclude(reason: str, side: str | None, at: int | None = None,
                         mark: bool = True) -> None:
                 ex = Exclusion(p.number, a, b, reason, side, rec.frame_number(
@@ -1085,14 +1139,6 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                 for s in ((SIDES if side is None else (side,)) if mark else ()):
                     bad_frames[s][a:b] = True
 
-            if p.side is None and p.geometry is None:  # no outline: the COP's foot
-                info = {s: _foot_at_cop(rec, p, s, DEFAULT_COP_FOOT_DISTANCE_M,
-                                        max_foot_speed_m_s, max_foot_height_m) for s in SIDES}
-            elif p.side is None and p.geometry is not None:
-                info = {s: _foot_inside(rec, p.geometry, s, outline_margin_m, max_foot_speed_m_s,
-                                        max_foot_height_m) for s in SIDES}
-            else:
-                info = {}
             cands = [s for s in SIDES if s in info and info[s][0][a:b].any()]
             if not p.valid[a:b].all():
                 at = a + int(np.flatnonzero(~p.valid[a:b])[0])
@@ -1128,9 +1174,11 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                         a + int(np.flatnonzero(~present)[0]))
                 continue
             if p.geometry is not None:
-                others = [q for q in pr.plates if q.number != p.number]
-                off = _supported_elsewhere(rec, p, others, side, outline_margin_m,
-                                           max_foot_height_m)[a:b]
+                if side not in elsewhere:
+                    others = [q for q in pr.plates if q.number != p.number]
+                    elsewhere[side] = _supported_elsewhere(rec, p, others, side, outline_margin_m,
+                                                           max_foot_height_m)
+                off = elsewhere[side][a:b]
                 if off.any():
                     exclude('foot partly off the plate (heel or toe marker outside the outline,'
                             ' on the floor or another plate)', side,
@@ -1142,7 +1190,7 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                 continue
             accepted[side].append((p, a, b))
             contacts.append(Contact(p.number, a, b, side, 'markers'))
-            vert = np.where(np.isfinite(p_an.vertical_n), p_an.vertical_n, 0.0)
+            vert = analog_vertical(p_an)
             if a > 0:
                 t = _crossing_time(vert, grf.rate_hz, a * int(round(ratio)), True, thr)
                 if t is not None:
@@ -1153,8 +1201,7 @@ def assign_feet(rec: Recording, grf: GroundReactions | None = None,
                     events.append(GaitEvent(side, 'toe_off', t, source='force'))
     for c in contacts:  # file-assigned contacts give events too
         if c.reason == 'file' and c.side is not None:
-            p_an = grf.plates[c.plate - 1]
-            vert = np.where(np.isfinite(p_an.vertical_n), p_an.vertical_n, 0.0)
+            vert = analog_vertical(grf.plates[c.plate - 1])
             if c.start > 0:
                 t = _crossing_time(vert, grf.rate_hz, c.start * int(round(ratio)), True, thr)
                 if t is not None:

@@ -19,7 +19,7 @@ from knee_mocap.forceplate import (DEFAULT_LOAD_THRESHOLD_N, POINT_RATE_METHODS,
                                    resample_to_frames)
 from knee_mocap.recording import load_recording
 
-from conftest import DATA, PIG_WALK
+from conftest import DATA, PIG_WALK, STAIRS_C3D
 
 SAMPLE10 = DATA / 'c3d-compat' / 'sample10'
 SAMPLE15 = DATA / 'c3d-compat' / 'sample15'
@@ -137,6 +137,56 @@ def test_sample10_vicon_pair_scale_mismatch() -> None:
     diag = np.diag(np.asarray(c4['parameters']['FORCE_PLATFORM']['CAL_MATRIX']['value'])[:, :, 0])
     ratio = s2 / (s4 * diag)
     assert np.all((ratio[3:] > 0.74) & (ratio[3:] < 0.83))
+
+
+EZC3D_REFERENCE = [PIG_WALK, STAIRS_C3D, SAMPLE10 / 'TYPE-2.C3D', SAMPLE10 / 'TYPE-4.C3D',
+                   SAMPLE10 / 'type-2a.c3d', SAMPLE10 / 'type-4a.c3d']
+
+
+@pytest.mark.parametrize('path', EZC3D_REFERENCE, ids=lambda p: p.name)
+def test_type2_type4_wrench_equals_ezc3d(path: Path) -> None:
+    """ezc3d stays the reference for the TYPE 2/4 arithmetic the loader vectorises: force,
+    moment about the surface centre and, where loaded, COP and free moment equal ezc3d's own
+    ``extract_forceplat_data=True`` output within 1e-6 of each quantity's peak (measured: below
+    1e-14) at every valid sample, on every plate."""
+    from knee_mocap.readers.base import length_scale
+
+    grf = load_ground_reactions(path)
+    c = ezc3d.c3d(str(path), extract_forceplat_data=True)
+    units = str(c['parameters']['POINT']['UNITS']['value'][0]).strip()
+    length = length_scale(units or 'mm', path, 'POINT:UNITS')
+    ez_plates = c['data']['platform']
+    assert len(grf.plates) == len(ez_plates) >= 1
+    assert {p.plate_type for p in grf.plates} <= {2, 4}
+    for p, ez in zip(grf.plates, ez_plates):
+        sign = -1.0 if p.negated else 1.0  # the loader gives the reaction on the subject
+        ok, loaded = p.valid, p.loaded
+        assert ok.sum() > 0.99 * p.n_samples and loaded.sum() > 400
+        for ours, theirs, where in (
+                (p.force_n, sign * np.asarray(ez['force']).T, ok),
+                (p.moment_nm, sign * length * np.asarray(ez['moment']).T, ok),
+                (p.cop_m, length * np.asarray(ez['center_of_pressure']).T, loaded),
+                (p.free_moment_nm, sign * length * np.asarray(ez['Tz']).T, loaded)):
+            peak = float(np.max(np.abs(theirs[where])))
+            np.testing.assert_allclose(ours[where], theirs[where], rtol=1e-6, atol=1e-6 * peak)
+
+
+def test_cal_matrix_larger_than_6x6(tmp_path: Path) -> None:
+    """A TYPE-4 CAL_MATRIX stored as (8, 8, plates) (a file whose other plates have 8
+    channels): its [:6, :6] block calibrates the plate, as the 6x6 file gives.  ezc3d 1.7 reads
+    it with a stride of 6 and so mixes the rows (the one place the loader departs from it)."""
+    c = ezc3d.c3d(str(SAMPLE10 / 'TYPE-4.C3D'))
+    cal = np.asarray(c['parameters']['FORCE_PLATFORM']['CAL_MATRIX']['value'])
+    big = np.full((8, 8, 1), 0.5)
+    big[:6, :6] = cal
+    c['parameters']['FORCE_PLATFORM']['CAL_MATRIX']['value'] = big
+    out = tmp_path / 'cal8.c3d'
+    c.write(str(out))
+    (p,) = load_ground_reactions(out).plates
+    (ref,) = load_ground_reactions(SAMPLE10 / 'TYPE-4.C3D').plates
+    assert np.array_equal(p.valid, ref.valid) and p.valid.sum() > 3000
+    np.testing.assert_array_equal(p.force_n[p.valid], ref.force_n[ref.valid])
+    np.testing.assert_array_equal(p.moment_nm[p.valid], ref.moment_nm[ref.valid])
 
 
 def test_pig_walk_grf_vs_vicon() -> None:
@@ -442,8 +492,6 @@ def test_stairs_excluded_not_used() -> None:
     foot each; on plate 1 (the floor) the foot is partly on the floor beside the plate, and
     plate 2 is used or left out depending on the resampling (COP samples outside its outline
     at the point rate with 'centred').  Whatever is left out is reported."""
-    from conftest import STAIRS_C3D
-
     rec = load_recording(STAIRS_C3D)
     feet = assign_feet(rec)
     stances = [e for e in feet.exclusions if 'only' not in e.reason]  # not brief touches
