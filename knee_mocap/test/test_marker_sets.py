@@ -302,3 +302,17 @@ def test_knee_angles_toolbox_trial_and_refusals(tmp_path, pig_walk) -> None:
                           str(tmp_path / 'y')], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert 't.mat (structure b): mat' in out.stdout and 'marker set mocap_toolbox' in out.stdout
+
+
+def test_mocap_node_streams_another_set() -> None:
+    """knee launch's mocap node reads the set too (method auto): the Rajagopal walk without a
+    static trial gives the three-point estimate, as compute_knee_angles does."""
+    from knee_mocap.mocap_node import build_streams
+
+    streams = build_streams(RAJ_WALK, imu_source='none')
+    ka = compute_knee_angles(load_recording(RAJ_WALK))
+    assert streams.vicon is not None and ka.method == 'three_point'
+    col = streams.vicon.names.index('right_knee_flexion')
+    np.testing.assert_allclose(streams.vicon.position[:, col], ka.flexion_rad['right'],
+                               atol=1e-12)
+    assert len(streams.events) == 8
