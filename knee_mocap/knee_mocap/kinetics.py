@@ -108,7 +108,10 @@ class JointKinetics:
     ``force_n[side][joint]`` (n, 3): force of the proximal on the distal segment, distal frame
     (x anterior, y left, z proximal); ``power_w_per_kg[side][joint]`` (n,);
     ``ankle_wrench_shank[side]``: ``(force_n, moment_nm)`` (n, 3) each, the load the foot applies
-    to the shank at the ankle joint centre, in the tibia frame (x anterior, y left, z proximal).
+    to the shank at the ankle joint centre, in the tibia frame (x anterior, y left, z proximal);
+    ``ground_wrench_ankle[side]``: ``(force_n, moment_nm)`` (n, 3) each, the ground's load on the
+    foot reduced to the ankle joint centre (free moment included), lab frame (what a model whose
+    foot is rigid to the shank applies at its ankle: knee_model.inputs).
     """
 
     time_s: np.ndarray
@@ -118,6 +121,7 @@ class JointKinetics:
     force_n: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     power_w_per_kg: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     ankle_wrench_shank: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    ground_wrench_ankle: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -224,6 +228,7 @@ def inverse_dynamics(limb: LowerLimb, toe: Mapping[str, np.ndarray],
         free = np.asarray(load.free_moment_nm, dtype=float)
         # the ground's wrench on the foot, reduced to the ankle centre
         m_ground = np.cross(cop - ajc, force) + free
+        out.ground_wrench_ankle[side] = (force, m_ground)
 
         wrenches: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         f_dist, m_dist, p_dist = force, m_ground, ajc
@@ -345,9 +350,9 @@ def compute_kinetics(rec: Recording, subject: SubjectMeasurements | None = None,
         for joint in JOINTS:
             joints.power_w_per_kg[side][joint] = np.where(ok, joints.power_w_per_kg[side][joint],
                                                           np.nan)
-        f, m = joints.ankle_wrench_shank[side]
-        joints.ankle_wrench_shank[side] = (np.where(ok[:, None], f, np.nan),
-                                           np.where(ok[:, None], m, np.nan))
+        for table_w in (joints.ankle_wrench_shank, joints.ground_wrench_ankle):
+            f, m = table_w[side]
+            table_w[side] = (np.where(ok[:, None], f, np.nan), np.where(ok[:, None], m, np.nan))
     return RecordingKinetics(joints=joints, feet=feet, valid=valid, lab_axes=axes)
 
 

@@ -96,6 +96,12 @@ def test_standing_still_gives_the_moment_of_statics() -> None:
     assert kin.moment_nm_per_kg['left']['ankle'][:, 0] == pytest.approx(
         (fz * d - m_f * G * x_foot) / MASS_KG, rel=1e-9)
     assert np.abs(kin.power_w_per_kg['left']['knee']).max() < 1e-12
+    # the ground's load reduced to the ankle centre (what a model with a rigid foot applies at
+    # its ankle): the force as applied, the moment of 400 N at 5 cm ahead and 8 cm below, +y
+    # being the lab's left: r x F = (d, 0, -0.08) x (0, 0, fz) = (0, -d fz, 0)
+    force, moment = kin.ground_wrench_ankle['left']
+    assert force == pytest.approx(load.force_n, abs=1e-12)
+    assert moment == pytest.approx(np.repeat(np.array([[0.0, -d * fz, 0.0]]), n, axis=0), abs=1e-9)
 
 
 def test_a_swinging_shank_needs_the_compound_pendulum_moment() -> None:
