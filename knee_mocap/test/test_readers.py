@@ -8,6 +8,7 @@ import pytest
 import scipy.io as sio
 
 from knee_mocap.errors import FormatError, MarkerError, RecordingError
+from knee_mocap.readers.c3d import C3DRead, check_parameters, read_c3d_verbose
 from knee_mocap.readers.nexus_csv import write_nexus_csv
 from knee_mocap.readers.trc import write_trc
 from knee_mocap.recording import Recording, load_marker_index, load_recording
@@ -210,16 +211,37 @@ def test_bad_parameters() -> None:
 
 
 # ------------------------------------------------------------------ crash regressions (fuzz)
-def test_c3d_impossible_dimension_count_refused(tmp_path) -> None:
-    # fuzz finding: POINT:DESCRIPTIONS with 190 dimensions made ezc3d 1.7 segfault
-    data = bytearray(PIG_WALK.read_bytes())
-    pos = data.index(b'DESCRIPTIONS')
-    ndim_at = pos + len(b'DESCRIPTIONS') + 3  # offset int16, type int8, then ndims
-    assert data[ndim_at] == 2
-    data[ndim_at] = 190
-    (tmp_path / 'dims.c3d').write_bytes(bytes(data))
-    with pytest.raises(FormatError, match=r"dims.c3d, field 'DESCRIPTIONS'.*190 dimensions"):
-        load_recording(tmp_path / 'dims.c3d')
+# Each of these made ezc3d 1.7 segfault.  The structure check sends such a file to ezc3d in an
+# isolated subprocess (which crashes there), then the header-first reader reads it without the
+# damaged parameter, as BTK does (knee_mocap.readers.c3d).
+def _c3d_mutant(tmp_path, src, name: str, after: bytes, shift: int, was: int, value: int,
+                refusal: str, left_out: str) -> tuple[C3DRead, Recording]:
+    """``src`` with the byte ``shift`` past ``after`` changed from ``was`` to ``value``: refused by
+    the structure check with ``refusal``, read by the header-first reader without ``left_out``."""
+    data = bytearray(src.read_bytes())
+    at = data.index(after) + shift
+    assert data[at] == was
+    data[at] = value
+    path = tmp_path / name
+    path.write_bytes(bytes(data))
+    with pytest.raises(FormatError, match=refusal):
+        check_parameters(path)
+    read = read_c3d_verbose(path)
+    assert read.reader == 'header-first' and left_out in read.notes
+    return read, load_recording(path)
+
+
+def test_c3d_impossible_dimension_count_read_around(tmp_path, walk: Recording) -> None:
+    # fuzz finding: POINT:DESCRIPTIONS with 190 dimensions (after the name: offset int16, type
+    # int8, then the dimension count)
+    read, rec = _c3d_mutant(tmp_path, PIG_WALK, 'dims.c3d', b'DESCRIPTIONS', 12 + 3, 2, 190,
+                            r"dims.c3d, field 'DESCRIPTIONS'.*190 dimensions",
+                            "parameter 'POINT:DESCRIPTIONS' left out: its record is damaged")
+    assert 'ezc3d crashed (SIGSEGV) in an isolated subprocess' in read.notes
+    assert (rec.n_frames, sorted(rec.markers)) == (293, sorted(walk.markers))
+    np.testing.assert_array_equal(rec.markers['LKNE'], walk.markers['LKNE'])
+    np.testing.assert_array_equal(rec.model_outputs['LKneeAnglesV'],
+                                  walk.model_outputs['LKneeAnglesV'])
 
 
 def test_mat_unknown_element_type_refused(tmp_path, walk: Recording) -> None:
@@ -268,24 +290,23 @@ def test_nexus_devices_section_and_bare_labels(tmp_path) -> None:
         load_recording(tmp_path / 'b.csv')
 
 
-def test_c3d_parameter_turned_group_refused(tmp_path) -> None:
+def test_c3d_parameter_turned_group_read_around(tmp_path, stairs: Recording) -> None:
     # fuzz finding: the group-id byte of POINT:MOMENT_UNITS flipped negative turns the parameter
-    # into a group whose description length (0xFF) runs past the record: ezc3d segfaulted
-    data = bytearray(STAIRS_C3D.read_bytes())
-    gid_at = data.index(b'MOMENT_UNITS') - 1
-    assert data[gid_at] == 3
-    data[gid_at] = 131
-    (tmp_path / 'grp.c3d').write_bytes(bytes(data))
-    with pytest.raises(FormatError, match=r"grp.c3d, field 'MOMENT_UNITS'.*overruns"):
-        load_recording(tmp_path / 'grp.c3d')
+    # into a group whose description length (0xFF) runs past the record
+    read, rec = _c3d_mutant(tmp_path, STAIRS_C3D, 'grp.c3d', b'MOMENT_UNITS', -1, 3, 131,
+                            r"grp.c3d, field 'MOMENT_UNITS'.*overruns",
+                            "group 'MOMENT_UNITS' left out: its record is damaged")
+    assert 'ezc3d crashed (SIGSEGV) in an isolated subprocess' in read.notes
+    assert (rec.n_frames, sorted(rec.markers)) == (323, sorted(stairs.markers))
+    np.testing.assert_array_equal(rec.markers['RKNE'], stairs.markers['RKNE'])
 
 
-def test_c3d_scalar_labels_refused(tmp_path) -> None:
-    # fuzz finding: POINT:LABELS with 0 dimensions (a scalar character) made ezc3d segfault
-    data = bytearray(STAIRS_C3D.read_bytes())
-    ndim_at = data.index(b'LABELS') + len(b'LABELS') + 3
-    assert data[ndim_at] == 2
-    data[ndim_at] = 0
-    (tmp_path / 'lab.c3d').write_bytes(bytes(data))
-    with pytest.raises(FormatError, match=r"lab.c3d, field 'POINT:LABELS'"):
-        load_recording(tmp_path / 'lab.c3d')
+def test_c3d_scalar_labels_read_as_unnamed(tmp_path) -> None:
+    # fuzz finding: POINT:LABELS with 0 dimensions (a scalar character): the labels are lost, the
+    # 239 trajectories are read under BTK's names for unlabelled points
+    _, rec = _c3d_mutant(tmp_path, STAIRS_C3D, 'lab.c3d', b'LABELS', 6 + 3, 2, 0,
+                         r"lab.c3d, field '(POINT:)?LABELS'",
+                         "parameter 'POINT:LABELS' left out: not a list of text")
+    assert rec.n_frames == 323 and 'uname*1' in rec.markers
+    with pytest.raises(MarkerError, match=r"lab.c3d, marker 'LKNE': unknown marker"):
+        rec.markers['LKNE']

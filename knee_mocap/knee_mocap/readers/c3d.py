@@ -1,6 +1,30 @@
-"""C3D reader (ezc3d): markers, model outputs (angles, forces ...), PROCESSING, EVENT, analogs."""
+"""C3D reader: markers, model outputs (angles, forces ...), PROCESSING, EVENT, analogs.
+
+Two paths read a C3D file (:func:`read_c3d_verbose` says which one did):
+
+- **ezc3d**, the library, for Intel and DEC files.  In this process where the structural checks
+  (:func:`check_parameters`) vouch for the parameter section; otherwise in a subprocess with a
+  time and memory limit (:func:`ezc3d_isolated`), because ezc3d 1.7 can crash the interpreter on
+  a corrupt parameter section: a crash there becomes a one-line reason, never a refusal by
+  itself.
+- the **header-first reader** (:mod:`knee_mocap.readers.c3d_layout`, pure Python, BTK's rules)
+  for the MIPS/SGI format, which ezc3d lacks, and wherever ezc3d fails or reads a data layout
+  other than the one the header and the file size give (c3d.org sample28: without ANALOG:RATE
+  ezc3d ignores the 6 analog samples per frame the header declares and reads the points out of
+  step; sample20, no parameters: ezc3d returns no points).
+
+Both give ezc3d's dictionary layout, converted here the same way (:func:`_convert`).  A file is
+refused only when neither path can read it; the one-line error says why each failed.
+"""
 from __future__ import annotations
 
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -8,6 +32,11 @@ import numpy as np
 
 from knee_mocap.errors import FormatError
 from knee_mocap.readers.base import RawEvent, RawRecording, length_scale
+from knee_mocap.readers.c3d_layout import MIPS, Plan, TruncatedError, plan_layout, read_data
+
+#: time limit (s) of an isolated ezc3d parse: the base plus this much per MB of file
+EZC3D_TIMEOUT_S = 30.0
+EZC3D_TIMEOUT_S_PER_MB = 2.0
 
 #: POINT sub-groups whose labels are model outputs, not marker trajectories.
 _OUTPUT_GROUPS = ('ANGLES', 'FORCES', 'MOMENTS', 'POWERS', 'SCALARS', 'REACTIONS')
@@ -60,15 +89,20 @@ def check_size(path: Path) -> None:
 
 
 def check_parameters(path: Path) -> None:
-    """Walk the parameter section and refuse structurally impossible records.
+    """Walk the parameter section; raise where it is not one ezc3d is known to read safely.
 
     ezc3d 1.7 can crash the interpreter (segmentation fault) on a corrupt parameter section,
     e.g. a dimension count of 190 (found by ``test_fuzz.py``), so each record is checked first
-    (C3D user guide, "The parameter section"): name length 1..127 of printable characters; the
+    (C3D user guide, "The parameter section").  A file that fails here is not refused by
+    :func:`read_c3d`: ezc3d then runs in a subprocess, and the header-first reader after it.
+    The checks: name length 1..127 of printable ASCII (spaces too: BTS writes 'Pelvis Width',
+    c3d.org sample28); the
     int16 offset to the next record stays inside the section; group ids are unique; parameters
     have a data type of -1 (char), 1, 2 or 4 bytes and at most 7 dimensions; dimensions, data and
     the description (length byte + text) fit before the next record.  (A group's description
-    length of 255 running past its record also crashed ezc3d.)
+    length of 255 running past its record also crashed ezc3d.)  A description longer than 127
+    characters is valid, but ezc3d reads its length byte as signed: on c3d.org sample22
+    (BKIN's EXPERIMENT:SESSION, 163 characters) it then allocates memory for 15 s and fails.
 
     Two things valid files do, which ezc3d reads and this check therefore accepts: parameters of a
     group that is never defined (c3d.org sample10 TYPE-2.C3D: MODEL_PARAMS in group 7; ezc3d
@@ -109,7 +143,7 @@ def check_parameters(path: Path) -> None:
             raise FormatError(path, f'parameter record at byte {pos} runs past the section',
                               field='parameters')
         name = sec[pos + 2:name_end]
-        if not all(0x20 < c < 0x7f for c in name):
+        if not all(0x20 <= c < 0x7f for c in name):
             raise FormatError(path, f'parameter name at byte {pos} is not printable text',
                               field='parameters')
         off = struct.unpack(end + 'h', sec[name_end:name_end + 2])[0]
@@ -123,6 +157,7 @@ def check_parameters(path: Path) -> None:
                 raise FormatError(path, f"group '{name.decode()}' id {-gid} defined twice",
                                   field='parameters')
             groups[-gid] = name.decode().upper()
+            desc_at = body
             need = body + 1 + (sec[body] if body < size else 0)  # description length + text
         else:
             if body + 2 > nxt:
@@ -143,6 +178,10 @@ def check_parameters(path: Path) -> None:
         if need > nxt:
             raise FormatError(path, f"parameter '{name.decode()}': its data overruns the next"
                               ' record', field=name.decode())
+        if desc_at < size and sec[desc_at] > 127:
+            raise FormatError(path, f"'{name.decode()}': a description of {sec[desc_at]}"
+                              ' characters (ezc3d 1.7 reads the length as negative)',
+                              field=name.decode())
         if off == 0:
             break
         pos = nxt
@@ -195,24 +234,186 @@ def _check_semantics(path: Path, end: str, head: bytes, groups: dict[int, str],
                                       field=f'ANALOG:{name}')
 
 
+@dataclass
+class C3DRead:
+    """What :func:`read_c3d_verbose` read, with which path, and what it had to leave out."""
+
+    raw: RawRecording
+    reader: str  # 'ezc3d', 'ezc3d (isolated)' or 'header-first'
+    notes: list[str] = field(default_factory=list)
+
+
 def read_c3d(path: Path) -> RawRecording:
-    """Read a C3D file with ezc3d; invalid samples (residual < 0 or all-zero) become NaN."""
-    import ezc3d
+    """Read a C3D file; invalid samples (residual < 0 or all-zero) become NaN.  See the module
+    docstring for the two paths; raises :class:`FormatError` (one line) if neither reads it."""
+    return read_c3d_verbose(path).raw
 
+
+def read_c3d_verbose(path: Path) -> C3DRead:
+    """:func:`read_c3d`, saying which path read the file and why the other did not."""
     check_size(path)
-    check_parameters(path)
+    plan: Plan | None = None
+    try:
+        plan = plan_layout(path)
+    except TruncatedError:
+        raise  # the data the header declares are not all there: no reader can give them
+    except FormatError as exc:
+        plan_failed = _reason(path, exc)
+    except (ValueError, IndexError, OverflowError) as exc:  # defensive: never a traceback
+        plan_failed = f'{type(exc).__name__}: {exc}'
+    tried: list[str] = []
+    if plan is not None and plan.processor == MIPS:
+        tried.append('ezc3d 1.7 does not read the MIPS/SGI processor format')
+    else:
+        try:
+            check_parameters(path)
+            safe = True
+        except FormatError as exc:
+            safe = False
+            tried.append(f'structure check: {_reason(path, exc)}')
+        content: Any = None
+        try:
+            content = _ezc3d_in_process(path) if safe else ezc3d_isolated(path)
+        except FormatError as exc:
+            why = _reason(path, exc)
+            tried.append(why if why.startswith('ezc3d') else f'ezc3d: {why}')
+        if content is not None:
+            reader = 'ezc3d' if safe else 'ezc3d (isolated)'
+            differs = _layout_difference(plan, content) if plan is not None else None
+            if differs is None:
+                try:
+                    return C3DRead(_convert_checked(path, content), reader, tried)
+                except FormatError as exc:
+                    if plan is None:
+                        raise
+                    tried.append(f'ezc3d: {_reason(path, exc)}')
+            else:
+                tried.append(f'ezc3d read {differs}')
+    if plan is None:
+        raise FormatError(path, f'not a readable C3D file ({"; ".join(tried + [plan_failed])})')
+    try:
+        content = read_data(plan)
+    except (ValueError, IndexError, OverflowError, MemoryError) as exc:
+        if isinstance(exc, FormatError):
+            raise
+        raise FormatError(path, f'not a readable C3D file ({type(exc).__name__}: {exc})'
+                          ) from None
+    return C3DRead(_convert_checked(path, content), 'header-first', tried + plan.notes)
 
+
+def _reason(path: Path, exc: FormatError) -> str:
+    """The message of ``exc`` without the leading file name."""
+    text, name = str(exc), str(path)
+    return text[len(name):].lstrip(':, ') if text.startswith(name) else text
+
+
+def _convert_checked(path: Path, content: Any) -> RawRecording:
     try:
-        c3d = ezc3d.c3d(str(path), extract_forceplat_data=False)
-    except Exception as exc:  # ezc3d raises RuntimeError/IndexError/... on corrupt files
-        raise FormatError(path, f'not a readable C3D file ({type(exc).__name__}: {exc})') from None
-    try:
-        return _convert(path, c3d)
+        return _convert(path, content)
     except FormatError:
         raise
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise FormatError(path, 'inconsistent C3D parameters'
                           f' ({type(exc).__name__}: {exc})') from None
+
+
+def _layout_difference(plan: Plan, content: Any) -> str | None:
+    """How ezc3d's data layout differs from the one the header and the file size give, or None."""
+    points = np.shape(content['data']['points'])
+    analogs = np.shape(content['data']['analogs'])
+    n_pts = points[1] if len(points) == 3 else 0
+    n_frames = points[2] if len(points) == 3 else 0
+    n_ch = analogs[1] if len(analogs) == 3 else 0
+    n_samples = analogs[2] if len(analogs) == 3 else 0
+    if (n_pts, n_ch) == (plan.n_points, plan.n_channels) and (
+            n_frames == plan.n_frames or n_pts == 0) and (
+            n_ch == 0 or n_samples == plan.n_frames * plan.per_frame):
+        return None
+    return (f'{n_pts} points x {n_frames} frames and {n_ch} analog channels where the header'
+            f' and the file size give {plan.n_points} x {plan.n_frames} and {plan.n_channels}')
+
+
+def _ezc3d_in_process(path: Path) -> Any:
+    import ezc3d
+
+    try:
+        return ezc3d.c3d(str(path), extract_forceplat_data=False)
+    except Exception as exc:  # ezc3d raises RuntimeError/IndexError/... on corrupt files
+        raise FormatError(path, f'{type(exc).__name__}: {exc}') from None
+
+
+#: the isolated parse: ezc3d's dictionary as plain dicts, lists and arrays, pickled to argv[2]
+_WORKER = r"""
+import pickle, sys
+from collections.abc import Mapping
+try:
+    import resource
+    resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[3]), int(sys.argv[3])))
+except (ImportError, ValueError, OSError):
+    pass
+import ezc3d
+
+
+def plain(x):
+    if isinstance(x, Mapping):
+        return {k: plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    return x
+
+
+try:
+    c = ezc3d.c3d(sys.argv[1], extract_forceplat_data=False)
+    data = c['data']
+    out = ('ok', {'parameters': plain(c['parameters']), 'header': plain(c['header']),
+                  'data': {'points': data['points'], 'analogs': data['analogs'],
+                           'meta_points': {'residuals': data['meta_points']['residuals']}}})
+except Exception as exc:
+    out = ('error', f'{type(exc).__name__}: {exc}')
+with open(sys.argv[2], 'wb') as fh:
+    pickle.dump(out, fh)
+"""
+
+
+def ezc3d_isolated(path: Path, timeout_s: float | None = None) -> Any:
+    """ezc3d's reading of ``path`` in a subprocess with a time and an address-space limit.
+
+    Returns ezc3d's dictionary (as plain dicts); a crash, a time-out or an ezc3d error is a
+    :class:`FormatError` whose one-line message says which.  Default limit:
+    :data:`EZC3D_TIMEOUT_S` + :data:`EZC3D_TIMEOUT_S_PER_MB` per MB of file.
+    """
+    size = path.stat().st_size
+    if timeout_s is None:
+        timeout_s = EZC3D_TIMEOUT_S + EZC3D_TIMEOUT_S_PER_MB * size / 1e6
+    memory = 2 ** 31 + 40 * size  # the data ezc3d builds, numpy's import, with room to spare
+    env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1')
+    with tempfile.TemporaryDirectory(prefix='knee-ezc3d-') as tmp:
+        out = Path(tmp) / 'out.pickle'
+        try:
+            proc = subprocess.run(
+                [sys.executable, '-c', _WORKER, str(Path(path).resolve()), str(out),
+                 str(memory)], cwd=tmp, env=env, stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout_s,
+                check=False)
+        except subprocess.TimeoutExpired:
+            raise FormatError(path, f'ezc3d did not finish within {timeout_s:.3g} s') from None
+        except OSError as exc:
+            raise FormatError(path, f'ezc3d subprocess could not start ({exc})') from None
+        if proc.returncode < 0:
+            try:
+                name = signal.Signals(-proc.returncode).name
+            except ValueError:
+                name = f'signal {-proc.returncode}'
+            raise FormatError(path, f'ezc3d crashed ({name}) in an isolated subprocess')
+        if proc.returncode != 0 or not out.is_file():
+            last = (proc.stderr or b'').decode(errors='replace').strip().splitlines()
+            raise FormatError(path, f'ezc3d subprocess failed (exit {proc.returncode}'
+                              f'{": " + last[-1] if last else ""})')
+        with open(out, 'rb') as fh:
+            status, content = pickle.load(fh)  # written by our own worker above
+    if status != 'ok':
+        raise FormatError(path, str(content))
+    return content
 
 
 def _convert(path: Path, c3d: Any) -> RawRecording:
@@ -228,6 +429,9 @@ def _convert(path: Path, c3d: Any) -> RawRecording:
     for extra in ('LABELS2', 'LABELS3', 'LABELS4'):
         labels += list(_values(params, 'POINT', extra, []) or [])
     n_points = points.shape[1]
+    if not any(_values(params, 'POINT', name) is not None for name in ('LABELS', 'LABELS2')):
+        # no labels at all (c3d.org sample20 has no parameters): BTK's names, kept as markers
+        labels = [f'uname*{i + 1}' for i in range(n_points)]
     if len(labels) < n_points:
         labels += [f'*{i}' for i in range(len(labels), n_points)]
     residuals = c3d['data'].get('meta_points', {}).get('residuals')
