@@ -1,7 +1,8 @@
 """Controller benchmark: MPC solve time per step, RTI vs a plain casadi + ipopt solve.
 
-Runs the orthosis-mode closed loop on vicon-pig-walk (bundled PiG_Motion3_FF.c3d, left knee) with
-the controller's default parameters (100 Hz, horizon 20), timing every real-time-iteration step
+Runs the orthosis-mode closed loop of ``knee simulate`` (``closed_loop.build_loop``, the one loop
+engine) on vicon-pig-walk (bundled PiG_Motion3_FF.c3d, left knee) with the controller's default
+parameters (100 Hz, horizon 20), timing every real-time-iteration step
 (``knee_orthosis_ctrl.mpc.Mpc``, compiled linearisation and condensing, qpOASES).  Then, in the
 same run, the same optimal control problem (``IpoptMpc``: nonlinear multiple shooting, ipopt,
 warm-started from its previous solution) is solved at every state the closed loop visited, with
@@ -32,14 +33,8 @@ def stats(ms: np.ndarray) -> str:
 
 
 def main() -> int:
-    from knee_mocap.angles import compute_knee_angles
-    from knee_mocap.recording import load_recording
-    from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS, Plant, joint_rows
-
-    from knee_orthosis_ctrl.closed_loop import Controller, build_model
+    from knee_orthosis_ctrl.closed_loop import LoopStep, build_loop
     from knee_orthosis_ctrl.mpc import IpoptMpc
-    from knee_orthosis_ctrl.params import load_controller_params
-    from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
     from knee_orthosis_ctrl.simulate_cli import _default_input
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,44 +47,30 @@ def main() -> int:
     args = ap.parse_args()
 
     print('machine:', machine())
-    params = load_controller_params(args.params, overrides={'mode': args.mode})
+    t_build = time.perf_counter()
+    # the closed loop of `knee simulate` (recording, plant, controller, the one loop engine)
+    setup = build_loop(args.mode, _default_input(), 'left', params_path=args.params)
+    params, loop = setup.params, setup.loop
+    ref, ctrl, model = loop.reference, loop.controller, loop.controller.model
     print(f'problem: {args.mode} mode, rate {params.rate_hz:g} Hz, horizon {params.horizon_steps} '
           f'steps, linearisation every {params.linearisation_stride} nodes, QP {params.qp_solver}')
-    rec = load_recording(_default_input())
-    angles = compute_knee_angles(rec)
-    ref = RecordedReference.from_knee_angles(angles, 'left',
-                                             RomLimits(params.rom_min_rad, params.rom_max_rad))
-    model = build_model(args.mode)
-    t_build = time.perf_counter()
-    q0 = float(ref.flexion_rad[0])
-    plant = Plant(None, mode=args.mode, publish_rate_hz=params.rate_hz, initial_flexion_rad=q0,
-                  model=model)
-    ctrl = Controller(model, params, reference=ref, u0=float(plant.u[0]), t0=ref.t_start)
-    print(f'RTI controller built (incl. C compilation or cache load) in '
+    print(f'closed loop built (recording, plant, RTI controller; incl. C compilation or cache '
+          f'load) in '
           f'{time.perf_counter() - t_build:.1f} s')
-    n = len(ref.time_s) if args.steps <= 0 else min(args.steps, len(ref.time_s))
+    n = setup.n_steps if args.steps <= 0 else min(args.steps, setup.n_steps)
     visited = []
     rti_ms = []
-    outputs = model.outputs(plant.x, plant.u, plant.w)
-    for k in range(n):
-        t = ref.t_start + k * params.dt_s
-        plant.w = ref.w[k]
-        names, pos, vel, _ = joint_rows(outputs, KNEE_JOINTS)
-        knee = {a: (b, c) for a, b, c in zip(names, pos, vel)}
-        orth = None
-        if args.mode == 'orthosis':
-            names, pos, vel, _ = joint_rows(outputs, ORTHOSIS_JOINTS)
-            orth = {a: (b, c) for a, b, c in zip(names, pos, vel)}
-        ctrl.offer_state(t, knee, orth)
-        u_prev = ctrl.supervisor.last_command
-        x = ctrl._x.copy()
-        step = ctrl.step(t)
+
+    def timed(s: LoopStep) -> None:
+        """Keep the step's solve time and what the ipopt baseline needs to solve it again."""
+        step = s.control
         if not step.result.ok:
-            print(f'  RTI step {k} failed: {step.result.status}')
+            print(f'  RTI step {s.k} failed: {step.result.status}')
         rti_ms.append(step.result.solve_time_s * 1e3)
-        visited.append((t, x, u_prev, step.result.u))
-        plant.set_command(step.u)
-        outputs = plant.advance()
+        assert step.x is not None, 'the loop offers the state before each step'
+        visited.append((s.t, step.x.copy(), step.u_prev, step.result.u))
+
+    loop.run(n, timed)
     rti = np.array(rti_ms)
     print(f'RTI MPC (this package)   : {stats(rti)}', flush=True)
     if args.ipopt_samples <= 0:

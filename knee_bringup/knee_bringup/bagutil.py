@@ -309,17 +309,6 @@ def joint_outputs(msg: object, rows: Sequence[tuple[str, str, str | None, str | 
     return out
 
 
-def _column(outputs: dict[str, float], column: str) -> float:
-    """A timeseries column from SI outputs: same name, or ``_deg``/``_mm`` of ``_rad``/``_m``."""
-    if column in outputs:
-        return outputs[column]
-    if column.endswith('_deg') and column[:-4] + '_rad' in outputs:
-        return math.degrees(outputs[column[:-4] + '_rad'])
-    if column.endswith('_mm') and column[:-3] + '_m' in outputs:
-        return 1000.0 * outputs[column[:-3] + '_m']
-    return math.nan
-
-
 def _joint(msg: object, name: str, fieldname: str) -> float:
     """``msg.<field>[index of name]`` of a JointState, NaN when absent."""
     names = list(msg.name)  # type: ignore[attr-defined]
@@ -381,16 +370,10 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     are written as NaN / ``null``, never made up.  Returns the summary.
     """
     from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
-    from knee_orthosis_ctrl.run_summary import summarise
+    from knee_orthosis_ctrl.run_summary import COLUMNS, summarise, timeseries_columns
     from knee_mocap.events import GaitEvent, full_cycles
     from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS
-    from knee_bringup.runfiles import (
-        EVENTS_FILE,
-        SUMMARY_FILE,
-        TIMESERIES_COLUMNS,
-        TIMESERIES_FILE,
-        TIMESERIES_ORTHOSIS_COLUMNS,
-    )
+    from knee_bringup.runfiles import EVENTS_FILE, SUMMARY_FILE, TIMESERIES_FILE
     run_dir = Path(run_dir)
     store = jazzy_typestore()
     # times in integer ns (header stamp if set, else the recorder's time), seconds at the end
@@ -413,10 +396,13 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     t_ns = t_ns[order]
     t = t_ns * 1e-9
     cols: dict[str, np.ndarray] = {'time_s': t}
+    # the columns, their order and the plant output each shows: the one table (run_summary)
+    header = timeseries_columns(mode, launch=True)
+    shown = [COLUMNS[c] for c in header if COLUMNS[c].output is not None]
     knee_out = [joint_outputs(s[1], KNEE_JOINTS) for s in states]
-    for col in TIMESERIES_COLUMNS:
-        if col not in ('time_s', 'command_m'):
-            cols[col] = np.array([_column(o, col) for o in knee_out])
+    for column in shown:
+        if not column.orthosis:
+            cols[column.name] = np.array([column.value(o) for o in knee_out])
 
     def held(topic: str, get: Callable[..., float]) -> np.ndarray:
         """``get(message)`` of the messages on ``topic``, held at the joint-state times."""
@@ -457,12 +443,10 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
         if math.isfinite(now) and now > count:
             cols['model_valid'][t_ns == ts] = 0.0
             count = now
-    names = list(TIMESERIES_COLUMNS)
-    if mode == 'orthosis':
-        for col in TIMESERIES_ORTHOSIS_COLUMNS:
-            cols[col] = held('/orthosis/joint_states',
-                             lambda m, c=col: _column(joint_outputs(m, ORTHOSIS_JOINTS), c))
-        names += list(TIMESERIES_ORTHOSIS_COLUMNS)
+    for column in shown:
+        if column.orthosis:
+            cols[column.name] = held('/orthosis/joint_states', lambda m, c=column: c.value(
+                joint_outputs(m, ORTHOSIS_JOINTS)))
     measured = series.get('/mocap/vicon/joint_states', [])
     mt = np.array([r[0] for r in measured], dtype=np.int64) * 1e-9
     mq = np.degrees(np.array([_knee_angle(r[1], side) for r in measured], dtype=float))
@@ -471,13 +455,15 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     if ok.sum() >= 2:
         inside = (t >= mt[ok][0]) & (t <= mt[ok][-1])
         cols['recorded_knee_flexion_deg'][inside] = np.interp(t[inside], mt[ok], mq[ok])
-    names += ['recorded_knee_flexion_deg', 'model_valid']
+    text = {'supervisor_state': supervisor, 'supervisor_reason': reasons}
+    names = [c for c in header if not COLUMNS[c].text]
+    texts = [text[c] for c in header if COLUMNS[c].text]
     run_dir.mkdir(parents=True, exist_ok=True)
     with (run_dir / TIMESERIES_FILE).open('w', newline='', encoding='utf-8') as fh:
         writer = csv.writer(fh)
-        writer.writerow(names + ['supervisor_state', 'supervisor_reason'])
+        writer.writerow(names + [c for c in header if COLUMNS[c].text])
         for i in range(t.size):
-            writer.writerow([f'{cols[n][i]:.9g}' for n in names] + [supervisor[i], reasons[i]])
+            writer.writerow([f'{cols[n][i]:.9g}' for n in names] + [v[i] for v in texts])
 
     events = []
     for te, msg in series.get('/mocap/events', []):

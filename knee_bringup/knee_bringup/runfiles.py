@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from knee_mocap.events import EVENTS as EVENT_NAMES
 from knee_mocap.events import SIDES, GaitEvent
-import knee_orthosis_ctrl.closed_loop as _closed_loop
+from knee_orthosis_ctrl import run_summary
 
 from knee_bringup.graph import MODES
 
@@ -45,9 +45,9 @@ SUMMARY_ORTHOSIS_KEYS: tuple[str, ...] = (
     'strap_force_peak_n', 'screw_force_peak_n', 'motor_torque_peak_nm', 'acl_tension_peak_n')
 
 #: timeseries.csv columns every run writes, and those an orthosis-mode run adds (INTERNAL_API
-#: "Run directory"): one definition, that of the offline closed loop which writes them.
-TIMESERIES_COLUMNS: tuple[str, ...] = _closed_loop.TIMESERIES_COLUMNS
-TIMESERIES_ORTHOSIS_COLUMNS: tuple[str, ...] = _closed_loop.ORTHOSIS_COLUMNS
+#: "Run directory"): one definition, the declared table ``run_summary.TIMESERIES``.
+TIMESERIES_COLUMNS: tuple[str, ...] = run_summary.TIMESERIES_COLUMNS
+TIMESERIES_ORTHOSIS_COLUMNS: tuple[str, ...] = run_summary.ORTHOSIS_COLUMNS
 
 
 class RunFileError(ValueError):

@@ -1,4 +1,4 @@
-"""Offline closed loop: mocap reader -> controller -> plant, in one process (``knee simulate``).
+"""The closed loop: mocap reader -> controller -> plant, in one process (``knee simulate``).
 
 The pieces are the graph's own classes, so the offline run and the ROS graph compute the same
 thing:
@@ -16,6 +16,11 @@ The controller sees the plant only through the joint-state rows of the contract
 deterministic: fixed steps, no wall-clock decisions (the solve timeout is not enforced offline;
 solve times are measured and reported).
 
+One engine (:class:`ClosedLoop`, :func:`run_closed_loop`: controller step, plant step, the
+do-mpc shape) runs every closed loop: ``knee simulate``, the long-session tests, the fitting
+study's MPC evaluation and the controller benchmark.  The out-of-limits rule is the
+controller's (:meth:`Controller.step`), so the controller node applies the same one.
+
 Writes the run directory of ``docs/contract.md``: ``summary.json``,
 ``timeseries.csv`` (columns in ``docs/INTERNAL_API.md``), ``events.csv``, plus
 ``supervisor_events.csv`` (every hold / ramp-to-safe / recovery with its reason).
@@ -27,55 +32,24 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 import yaml
+from knee_model import inputs
 
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
 from knee_orthosis_ctrl.reference import LiveReference, RecordedReference, RomLimits
-from knee_orthosis_ctrl.run_summary import summarise
+from knee_orthosis_ctrl.run_summary import (COLUMNS, TIMESERIES, Column, summarise,
+                                            timeseries_columns)
 from knee_orthosis_ctrl.supervisor import (Supervisor, SupervisorEvent, SupervisorLimits,
                                            SupervisorState)
 
-#: timeseries.csv columns of every run (docs/INTERNAL_API.md).
-TIMESERIES_COLUMNS: tuple[str, ...] = (
-    'time_s', 'reference_knee_flexion_deg', 'knee_flexion_deg', 'knee_error_deg', 'command_m',
-    'quadriceps_tension_n', 'patellar_ligament_tension_n', 'acl_tension_n', 'pcl_tension_n',
-    'contact_force_n', 'tibia_ap_translation_mm', 'patella_flexion_deg', 'solve_time_ms',
-    'solver_ok')
-#: extra columns of an orthosis-mode run.
-ORTHOSIS_COLUMNS: tuple[str, ...] = (
-    'hinge_angle_deg', 'hinge_torque_nm', 'screw_length_m', 'screw_force_n', 'motor_torque_nm',
-    'motor_speed_rad_s', 'thigh_strap_displacement_mm', 'thigh_strap_force_n',
-    'shank_strap_displacement_mm', 'shank_strap_force_n')
-#: columns beyond the agreed ones: the recorded (unclipped) reference, supervisor state, which
-#: limits bind in the first move, whether the plant's sample is valid (knee_model.validity), the
-#: supervisor's reason while it is not in normal operation.
-EXTRA_COLUMNS: tuple[str, ...] = ('recorded_knee_flexion_deg', 'supervisor_state', 'binding',
-                                  'model_valid', 'supervisor_reason')
-
-#: timeseries column -> (plant output name, scale to the column's unit).
-_OUTPUT_COLUMNS: dict[str, tuple[str, float]] = {
-    'quadriceps_tension_n': ('quadriceps_tension_n', 1.0),
-    'patellar_ligament_tension_n': ('patellar_ligament_tension_n', 1.0),
-    'acl_tension_n': ('acl_tension_n', 1.0),
-    'pcl_tension_n': ('pcl_tension_n', 1.0),
-    'contact_force_n': ('contact_force_n', 1.0),
-    'tibia_ap_translation_mm': ('tibia_ap_translation_m', 1e3),
-    'patella_flexion_deg': ('patella_flexion_rad', 180.0 / math.pi),
-    'hinge_angle_deg': ('hinge_angle_rad', 180.0 / math.pi),
-    'hinge_torque_nm': ('hinge_torque_nm', 1.0),
-    'screw_length_m': ('screw_length_m', 1.0),
-    'screw_force_n': ('screw_force_n', 1.0),
-    'motor_torque_nm': ('motor_torque_nm', 1.0),
-    'motor_speed_rad_s': ('motor_speed_rad_s', 1.0),
-    'thigh_strap_displacement_mm': ('thigh_strap_displacement_m', 1e3),
-    'thigh_strap_force_n': ('thigh_strap_force_n', 1.0),
-    'shank_strap_displacement_mm': ('shank_strap_displacement_m', 1e3),
-    'shank_strap_force_n': ('shank_strap_force_n', 1.0),
-}
+#: the timeseries columns that show a plant output as it is (the one table,
+#: run_summary.TIMESERIES); the knee flexion falls back to the plant's state (ClosedLoop.record).
+_OUTPUT_COLUMNS: tuple[Column, ...] = tuple(c for c in TIMESERIES if c.output is not None
+                                            and c.name != 'knee_flexion_deg')
 
 #: joint-state row used for the knee state (position = flexion, velocity = rate).
 KNEE_JOINT = 'knee_flexion'
@@ -102,7 +76,7 @@ def initial_set_point(model: Any, flexion_rad: float) -> float:
     """The actuator set-point a plant at rest at ``flexion_rad`` starts with: the rule of
     :class:`knee_model.plant.Plant` (``model.input_for_static`` with the femur still, ``w = 0``).
     The supervisor of ``knee simulate`` and of the lock-step controller node start here."""
-    u = np.asarray(model.input_for_static(float(flexion_rad), np.zeros(3)), float).ravel()
+    u = np.asarray(model.input_for_static(float(flexion_rad), inputs.zeros()), float).ravel()
     return float(u[0])
 
 
@@ -147,12 +121,18 @@ class StateAssembler:
 
 @dataclass
 class ControlStep:
-    """What one controller step produced."""
+    """What one controller step produced: the command ``u`` at ``t`` (after the supervisor),
+    the MPC's result, the reference tracked, whether the command is out of the actuator's
+    limits (:meth:`Controller.step`), the last command before it and the measured state the
+    step used (``None`` before the first)."""
 
     t: float
     u: float
     result: MpcResult
     reference_rad: float
+    out_of_limits: bool = False
+    u_prev: float = math.nan
+    x: np.ndarray | None = field(default=None, repr=False)
 
 
 class Controller:
@@ -188,6 +168,7 @@ class Controller:
         self.state = StateAssembler(params.mode)
         self._state_t: float | None = None
         self._x: np.ndarray | None = None
+        self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
 
     def warm_up(self, steps: int = 30) -> None:
         """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
@@ -215,6 +196,7 @@ class Controller:
         self.state = StateAssembler(self.params.mode)
         self._state_t = None
         self._x = None
+        self._last_command = None
         self.mpc.reset()
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -247,11 +229,23 @@ class Controller:
         return self._x is not None
 
     # -- one step -------------------------------------------------------------------------------
+    def out_of_limits(self, t: float, u: float) -> bool:
+        """The out-of-limits rule of every run (``knee simulate``, the controller node): the
+        command ``u`` at ``t`` is not finite, outside the stroke, or faster than the speed limit
+        from the last step's command."""
+        lim = self.limits
+        last = self._last_command
+        too_fast = last is not None and abs(u - last[1]) > (
+            lim.du_max_m_s * (t - last[0]) * (1 + 1e-9) + 1e-12)
+        return not math.isfinite(u) or u < lim.u_min_m or u > lim.u_max_m or too_fast
+
     def step(self, t: float) -> ControlStep:
-        """Solve at controller time ``t`` and pass the candidate through the supervisor."""
+        """Solve at controller time ``t``, pass the candidate through the supervisor and check
+        the command against the actuator's limits (:meth:`out_of_limits`)."""
         p = self.params
         sup = self.supervisor
         reason = ''
+        u_prev = float(sup.last_command)
         result: MpcResult
         if self.recorded is not None:
             window = self.recorded.window(t, p.horizon_steps, p.dt_s)
@@ -276,7 +270,10 @@ class Controller:
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)
         ref = float(window.flexion_rad[0]) if window is not None else math.nan
-        return ControlStep(t=t, u=u, result=result, reference_rad=ref)
+        out = self.out_of_limits(t, u)
+        self._last_command = (t, u)
+        return ControlStep(t=t, u=u, result=result, reference_rad=ref, out_of_limits=out,
+                           u_prev=u_prev, x=self._x)
 
 
 @dataclass
@@ -332,29 +329,103 @@ def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None
     return None
 
 
-class ClosedLoop:
-    """The loop engine: one :meth:`step` = mocap -> plant femur motion, plant -> controller
-    through the contract's joint-state rows, controller step (MPC + supervisor), controller ->
-    plant, one plant period.  ``knee simulate`` runs it over a recording; the long-session tests
-    drive it step by step and inject faults (:meth:`step` ``state=``).
+class LoopClock(Protocol):
+    """When the steps of a closed loop are, and how the femur sample of a step is stamped."""
 
-    ``reference``: the recording's :class:`RecordedReference` (the femur motion and the
-    controller's preview); ``plant``: a ``knee_model.plant.Plant``; ``controller``: a
-    :class:`Controller`; step ``k`` is at the integer-ns stamp ``t0_ns + k dt_ns`` (as the graph
-    carries them).  Each step appends one timeseries row to :attr:`rows` and counts commands out
-    of the actuator's limits (:attr:`out_of_limits`: outside the stroke, faster than the speed
-    limit, or refused by the plant) and where limits bind.
+    def time_of(self, k: int) -> float:
+        """The time of step ``k`` (s)."""
+        ...
+
+    def sample_time(self, frame_t_s: float, step_t_s: float) -> float:
+        """The stamp of the femur sample of a step: recording frame at ``frame_t_s``, fed at
+        the step's time ``step_t_s`` (s)."""
+        ...
+
+
+@dataclass(frozen=True)
+class StampClock:
+    """The graph's clock (``knee simulate``): step ``k`` at the integer-ns stamp
+    ``t0_ns + k dt_ns`` (:func:`stamp_time_s`), each femur sample stamped with its frame's time
+    as the mocap node stamps it (:func:`stamp_ns`), so the run equals the lock-step graph
+    sample by sample (docs/graph.md)."""
+
+    t0_ns: int
+    dt_ns: int
+
+    def time_of(self, k: int) -> float:
+        """The time of step ``k`` (s)."""
+        return stamp_time_s(self.t0_ns + k * self.dt_ns)
+
+    def sample_time(self, frame_t_s: float, step_t_s: float) -> float:
+        """The frame's stamp, as the mocap node carries it."""
+        return stamp_time_s(stamp_ns(frame_t_s))
+
+
+@dataclass(frozen=True)
+class FloatClock:
+    """A plain offline clock (the fitting study's): step ``k`` at ``t0_s + k dt_s`` in floating
+    point, each femur sample stamped with the time of the step that feeds it."""
+
+    t0_s: float
+    dt_s: float
+
+    def time_of(self, k: int) -> float:
+        """The time of step ``k`` (s)."""
+        return self.t0_s + k * self.dt_s
+
+    def sample_time(self, frame_t_s: float, step_t_s: float) -> float:
+        """The step's time."""
+        return step_t_s
+
+
+@dataclass
+class LoopStep:
+    """One step of the closed loop (:meth:`ClosedLoop.advance`): step ``k`` at ``t``, the
+    controller's step (command, MPC result, reference, out-of-limits), the plant's outputs the
+    controller measured (before the command: SI, ``knee_model``'s names), the knee flexion among
+    them (rad; the plant's state where the outputs lack it), whether the plant's sample was valid
+    (``knee_model.validity``) and whether the plant took the command."""
+
+    k: int
+    t: float
+    control: ControlStep
+    outputs: Mapping[str, float] = field(repr=False)
+    knee_flexion_rad: float
+    plant_valid: bool
+    accepted: bool
+
+
+class ClosedLoop:
+    """The loop engine, the do-mpc shape: one :meth:`advance` = mocap -> plant femur motion,
+    plant -> controller through the contract's joint-state rows, controller step (MPC +
+    supervisor, :meth:`Controller.step`), controller -> plant, one plant period.  Every closed
+    loop runs on it (:func:`run_closed_loop`): ``knee simulate`` over a recording
+    (:func:`build_loop`), the long-session tests step by step with injected faults (:meth:`step`
+    ``state=``), the fitting study's MPC evaluation and the controller benchmark.
+
+    ``plant``: a ``knee_model.plant.Plant``; ``controller``: a :class:`Controller` (its
+    parameters' ``mode`` is the loop's); ``reference``: the recording's
+    :class:`RecordedReference` (the femur motion and the controller's preview); ``clock``: when
+    the steps are (:class:`StampClock`, the graph's integer-ns stamps, by default from the
+    reference's start and the controller's period; or :class:`FloatClock`); ``cycles``: the full
+    gait cycles (for the gait phase of binding limits).
+
+    The loop is the run's trace: :meth:`step` appends one ``timeseries.csv`` row
+    (``run_summary.TIMESERIES``) to :attr:`rows`, counts commands out of the actuator's limits
+    (:attr:`out_of_limits`: the controller's rule, :meth:`Controller.out_of_limits`, plus those
+    the plant refused) and where limits bind (:attr:`binding_counts`, :attr:`binding_phases`).
     """
 
-    def __init__(self, mode: str, reference: RecordedReference, plant: Any,
-                 controller: Controller, t0_ns: int, dt_ns: int,
+    def __init__(self, plant: Any, controller: Controller, reference: RecordedReference,
+                 clock: LoopClock | None = None,
                  cycles: Sequence[tuple[float, float]] = ()) -> None:
         from knee_model.plant import ThighInput
-        self.mode = mode
+        self.mode = controller.params.mode
         self.reference = reference
         self.plant = plant
         self.controller = controller
-        self.t0_ns, self.dt_ns = int(t0_ns), int(dt_ns)
+        self.clock: LoopClock = clock if clock is not None else StampClock(
+            stamp_ns(reference.t_start), stamp_ns(controller.params.dt_s))
         self.cycles = list(cycles)
         self.rate_hz = controller.params.rate_hz
         self.thigh = ThighInput(rate_hz=self.rate_hz)
@@ -363,11 +434,12 @@ class ClosedLoop:
         self.binding_counts: dict[str, int] = {}
         self.binding_phases: dict[str, list[float]] = {}
         self.outputs = plant.model.outputs(plant.x, plant.u, plant.w)
-        self._last: tuple[float, float] | None = None     # (t, u) of the last command
+        self._columns = tuple(c for c in _OUTPUT_COLUMNS
+                              if self.mode == 'orthosis' or not c.orthosis)
 
     def time_of(self, k: int) -> float:
         """The time of step ``k`` (s)."""
-        return stamp_time_s(self.t0_ns + k * self.dt_ns)
+        return self.clock.time_of(k)
 
     def state_rows(self) -> tuple[dict[str, tuple[float, float]],
                                   dict[str, tuple[float, float]] | None]:
@@ -380,64 +452,103 @@ class ClosedLoop:
         names, pos, vel, _ = joint_rows(self.outputs, ORTHOSIS_JOINTS)
         return knee, {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
 
-    def step(self, k: int, state: str = 'measured') -> dict[str, Any]:
-        """Step ``k``.  ``state``: ``'measured'`` (the plant's rows), ``'nan'`` (the rows with a
-        NaN knee angle, as a broken sensor sends them) or ``'none'`` (no state message this step:
-        a stale state).  Returns the row appended to :attr:`rows`."""
+    def advance(self, k: int, state: str = 'measured') -> LoopStep:
+        """Step ``k``: controller step, then plant step; records nothing (:meth:`step` does).
+        ``state``: ``'measured'`` (the plant's rows), ``'nan'`` (the rows with a NaN knee angle,
+        as a broken sensor sends them) or ``'none'`` (no state message this step: a stale
+        state)."""
         ref, plant, controller = self.reference, self.plant, self.controller
-        lim = controller.limits
         t = self.time_of(k)
         # mocap -> plant femur motion (as the model node does from /mocap/vicon/joint_states,
         # at the frame's stamp)
         i = min(int(round((t - self.time_of(0)) * self.rate_hz)), len(ref.time_s) - 1)
-        self.thigh.update(stamp_time_s(stamp_ns(ref.time_s[i])), float(ref.w[i, 0]),
-                          float(ref.w[i, 1]))
+        self.thigh.update(self.clock.sample_time(float(ref.time_s[i]), t),
+                          float(ref.w[i, inputs.INDEX['thigh_angle_rad']]),
+                          float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']]))
         plant.w = np.asarray(self.thigh.w, float)
         if state != 'none':
             knee_js, orth_js = self.state_rows()
             if state == 'nan':
                 knee_js[KNEE_JOINT] = (math.nan, math.nan)
             controller.offer_state(t, knee_js, orth_js)
-        step = controller.step(t)
-        u = step.u
-        too_fast = self._last is not None and abs(u - self._last[1]) > (
-            lim.du_max_m_s * (t - self._last[0]) * (1 + 1e-9) + 1e-12)
-        if not math.isfinite(u) or u < lim.u_min_m or u > lim.u_max_m or too_fast:
-            self.out_of_limits += 1
-        phase = _gait_phase(t, self.cycles)
-        for name in step.result.binding:
+        control = controller.step(t)
+        outputs = self.outputs
+        q = outputs.get('knee_flexion_rad', float(plant.x[0]))
+        valid = bool(plant.valid)
+        # controller -> plant
+        accepted = plant.set_command(control.u).accepted
+        self.outputs = plant.advance()
+        return LoopStep(k=k, t=t, control=control, outputs=outputs, knee_flexion_rad=q,
+                        plant_valid=valid, accepted=accepted)
+
+    def step(self, k: int, state: str = 'measured') -> dict[str, Any]:
+        """Step ``k`` (:meth:`advance`) and record it: returns the row appended to
+        :attr:`rows`."""
+        s = self.advance(k, state)
+        self.record(s)
+        return self.rows[-1]
+
+    def record(self, s: LoopStep) -> None:
+        """Count the step's out-of-limits command and binding limits; append its row."""
+        control, result = s.control, s.control.result
+        self.out_of_limits += int(control.out_of_limits) + int(not s.accepted)
+        phase = _gait_phase(s.t, self.cycles)
+        for name in result.binding:
             self.binding_counts[name] = self.binding_counts.get(name, 0) + 1
             if phase is not None:
                 self.binding_phases.setdefault(name, []).append(phase)
-        outputs = self.outputs
-        q = outputs.get('knee_flexion_rad', float(plant.x[0]))
-        sup = controller.supervisor
-        row = {
-            'time_s': t,
-            'reference_knee_flexion_deg': math.degrees(step.reference_rad),
+        sup = self.controller.supervisor
+        q = s.knee_flexion_rad
+        row: dict[str, Any] = {
+            'time_s': s.t,
+            'reference_knee_flexion_deg': math.degrees(control.reference_rad),
             'knee_flexion_deg': math.degrees(q),
-            'knee_error_deg': math.degrees(q - step.reference_rad),
-            'command_m': u,
-            'solve_time_ms': step.result.solve_time_s * 1e3,
-            'solver_ok': int(step.result.ok),
+            'knee_error_deg': math.degrees(q - control.reference_rad),
+            'command_m': control.u,
+            'solve_time_ms': result.solve_time_s * 1e3,
+            'solver_ok': int(result.ok),
             'recorded_knee_flexion_deg': math.degrees(float(np.interp(
-                t, ref.time_s, ref.raw_flexion_rad))),
+                s.t, self.reference.time_s, self.reference.raw_flexion_rad))),
             'supervisor_state': sup.state.value,
-            'binding': '+'.join(step.result.binding),
-            'model_valid': int(plant.valid),
+            'binding': '+'.join(result.binding),
+            'model_valid': int(s.plant_valid),
             'supervisor_reason': '' if sup.state is SupervisorState.NORMAL else sup.reason,
         }
-        for col, (name, scale) in _OUTPUT_COLUMNS.items():
-            if col in ORTHOSIS_COLUMNS and self.mode != 'orthosis':
-                continue
-            row[col] = float(outputs.get(name, math.nan)) * scale
+        for col in self._columns:
+            row[col.name] = col.value(s.outputs)
         self.rows.append(row)
-        # controller -> plant
-        if not plant.set_command(u).accepted:
-            self.out_of_limits += 1
-        self.outputs = plant.advance()
-        self._last = (t, u)
-        return row
+
+    def run(self, n_steps: int, on_step: Callable[[LoopStep], bool | None] | None = None
+            ) -> 'ClosedLoop':
+        """Steps ``0 .. n_steps - 1`` (:meth:`step`); ``on_step`` sees each recorded step and
+        ends the run early by returning True.  Returns the loop (the trace)."""
+        for k in range(n_steps):
+            s = self.advance(k)
+            self.record(s)
+            if on_step is not None and on_step(s):
+                break
+        return self
+
+
+def run_closed_loop(plant: Any, controller: Controller, reference: RecordedReference,
+                    n_steps: int | None = None, clock: LoopClock | None = None,
+                    cycles: Sequence[tuple[float, float]] = (),
+                    on_step: Callable[[LoopStep], bool | None] | None = None) -> ClosedLoop:
+    """Run ``controller`` against ``plant`` on ``reference`` for ``n_steps`` steps (default: one
+    per reference sample) on the one loop engine (:class:`ClosedLoop`, controller step then
+    plant step) and return the trace (the loop: :attr:`ClosedLoop.rows`,
+    :attr:`~ClosedLoop.out_of_limits`, ...).  ``on_step``: see :meth:`ClosedLoop.run`."""
+    loop = ClosedLoop(plant, controller, reference, clock, cycles)
+    n = loop_steps(reference, loop.clock, controller.params.dt_s) if n_steps is None else n_steps
+    return loop.run(int(n), on_step)
+
+
+def loop_steps(reference: RecordedReference, clock: LoopClock, dt_s: float,
+               t_end_s: float | None = None) -> int:
+    """The number of steps of period ``dt_s`` from the clock's first step to the end of the
+    reference (or ``t_end_s`` when earlier), both ends included."""
+    t_last = reference.t_end if t_end_s is None else min(reference.t_end, float(t_end_s))
+    return int(math.floor((t_last - clock.time_of(0)) / dt_s + 1e-9)) + 1
 
 
 @dataclass
@@ -504,17 +615,15 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     if compile:
         plant.compile_now()        # the model node's C plant step (docs/graph.md)
     # step times from integer-ns stamps, as the graph carries them (bit-identical to lock-step)
-    t0_ns = stamp_ns(reference.t_start)
-    dt_ns = stamp_ns(dt)
-    t0 = stamp_time_s(t0_ns)
+    clock = StampClock(stamp_ns(reference.t_start), stamp_ns(dt))
+    t0 = clock.time_of(0)
     t_last = reference.t_end if t_end_s is None else min(reference.t_end, float(t_end_s))
     controller = Controller(model, params, reference=reference, u0=float(plant.u[0]), t0=t0,
                             compile=compile)
     # the full cycles inside the simulated span (all of them unless t_end_s cuts the run short)
     cycles = [(a, b) for a, b in cycles if a >= t0 - 1e-9 and b <= t_last + 1e-9]
-    loop = ClosedLoop(mode, reference, plant, controller, t0_ns, dt_ns, cycles)
-    n_steps = int(math.floor((t_last - t0) / dt + 1e-9)) + 1
-    return LoopSetup(loop, params, events, cycles, n_steps, subj)
+    loop = ClosedLoop(plant, controller, reference, clock, cycles)
+    return LoopSetup(loop, params, events, cycles, loop_steps(reference, clock, dt, t_end_s), subj)
 
 
 def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str = 'left',
@@ -537,8 +646,7 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
     if out.exists():
         raise FileExistsError(f'{out}: output directory exists (refusing to overwrite)')
     setup = build_loop(mode, input_path, side, params_path, compile, t_end_s, subject)
-    for k in range(setup.n_steps):
-        setup.loop.step(k)
+    setup.loop.run(setup.n_steps)
     return write_run(out, setup, Path(input_path), side,
                      None if subject is None else {'name': setup.subject.name,
                                                    'file': str(subject)})
@@ -559,9 +667,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
                binding_phases: dict[str, list[float]],
                subject_info: dict[str, str] | None = None,
                validity: dict[str, Any] | None = None) -> RunResult:
-    columns = list(TIMESERIES_COLUMNS) + (list(ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
-    columns += list(EXTRA_COLUMNS)
-    numeric = [c for c in columns if c not in ('supervisor_state', 'binding', 'supervisor_reason')]
+    columns = list(timeseries_columns(mode))
+    numeric = [c for c in columns if not COLUMNS[c].text]
     series = {c: np.array([r.get(c, math.nan) for r in rows], float) for c in numeric}
     n = len(rows)
     summary: dict[str, Any] = {'mode': mode, 'input': str(input_path), 'side': side}

@@ -148,7 +148,6 @@ class ControllerNode(Node):
                            else self.get_clock().now().nanoseconds)
         self._state_stamp: dict[str, float] = {}
         self._last_step_t = -math.inf
-        self._last_u: tuple[float, float] | None = None
         self.cmd_pub = self.create_publisher(Float64, COMMAND_TOPIC[self.mode], 10)
         self.ref_pub = self.create_publisher(JointState, REFERENCE_TOPIC, 10)
         self.status_pub = self.create_publisher(DiagnosticArray, STATUS_TOPIC, 10)
@@ -324,15 +323,12 @@ class ControllerNode(Node):
             sup = self.controller.supervisor
             state = sup.state.value
             reason = '' if sup.state is SupervisorState.NORMAL else sup.reason
-            lim = self.controller.limits
         self._last_step_t = t
         if not math.isfinite(step.u):     # cannot happen (supervisor), kept as a last guard
             return
-        # the rule of knee simulate: outside the stroke, or faster than the speed limit
-        too_fast = self._last_u is not None and abs(step.u - self._last_u[1]) > (
-            lim.du_max_m_s * (t - self._last_u[0]) * (1 + 1e-9) + 1e-12)
-        out = too_fast or not lim.u_min_m <= step.u <= lim.u_max_m
-        self._last_u = (t, step.u)
+        # the rule of knee simulate, the controller's: outside the stroke, or faster than the
+        # speed limit (Controller.out_of_limits)
+        out = step.out_of_limits
         self.cmd_pub.publish(Float64(data=float(step.u)))
         stamp = Time(nanoseconds=self._origin_ns + int(round(t * 1e9))).to_msg()
         if math.isfinite(step.reference_rad):      # no reference yet: none is published

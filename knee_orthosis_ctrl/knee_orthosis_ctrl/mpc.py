@@ -179,6 +179,11 @@ class _Problem:
         self.f: ca.Function = model.f
         self.nx = int(self.f.size1_in(0))
         self.nw = int(self.f.size1_in(2))
+        #: the exogenous inputs the model takes, in the order of ``w`` (knee_model.inputs.NAMES)
+        self.exogenous_names: tuple[str, ...] = tuple(getattr(model, 'exogenous_names', ()))
+        if len(self.exogenous_names) != self.nw:
+            raise ValueError(f'MPC model {type(model).__name__}: f takes {self.nw} exogenous inputs, '
+                             f'exogenous_names lists {len(self.exogenous_names)}')
         if int(self.f.size1_in(1)) != 1:
             raise ValueError(f'MPC model {type(model).__name__}: f must take a scalar u')
         self.iq = int(getattr(model, 'flexion_index', 0))

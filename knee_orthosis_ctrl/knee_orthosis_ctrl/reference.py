@@ -12,21 +12,24 @@ Two sources, one output type (:class:`ReferenceWindow`):
 Both apply the range-of-motion limits (:class:`RomLimits`, e.g. a clinician's 0-90 deg) to the
 flexion reference before the MPC sees it; the rate reference is zero where the limit clips.
 
-The exogenous input of the model, ``w = [thigh_angle_rad, thigh_rate_rad_s, thigh_acc_rad_s2]``
-(femur motion, ``knee_model.dynamics``), travels with the reference, because it comes from the same
-recording.  No rclpy here.
+The exogenous inputs of the model, ``w`` (the signals declared in ``knee_model.inputs``: today the
+femur motion, ``thigh_angle_rad``, ``thigh_rate_rad_s``, ``thigh_acc_rad_s2``), travel with the
+reference, because they come from the same recording: :attr:`ReferenceWindow.w` is the MPC's
+preview of them.  No rclpy here.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-#: number of exogenous inputs (thigh angle, rate, acceleration), as in knee_model's ``w``.
-NW = 3
+from knee_model import inputs
+
+#: number of exogenous inputs: the size of knee_model's ``w`` (``knee_model.inputs.NW``).
+NW = inputs.NW
 #: largest plausible thigh angular acceleration (rad/s^2) when it is estimated from live
 #: velocity samples; larger differences are noise or jumps and are clipped.
 MAX_LIVE_THIGH_ACC_RAD_S2 = 200.0
@@ -59,7 +62,7 @@ class ReferenceWindow:
     t_s: NDArray[np.float64]
     flexion_rad: NDArray[np.float64]
     flexion_rate_rad_s: NDArray[np.float64]
-    w: NDArray[np.float64]          # (N+1, NW)
+    w: NDArray[np.float64]          # (N+1, NW): the exogenous inputs, columns knee_model.inputs.NAMES
 
     @property
     def steps(self) -> int:
@@ -78,13 +81,19 @@ def _fill_invalid(time_s: NDArray[np.float64], values: NDArray[np.float64],
 
 
 class RecordedReference:
-    """Preview reference from a whole recording (see the module docstring)."""
+    """Preview reference from a whole recording (see the module docstring).
+
+    The exogenous inputs over the samples are given by name (``knee_model.inputs.NAMES``), as
+    ``signals`` (a mapping) and/or keyword arguments (``thigh_angle_rad=...``); a signal not
+    given is at rest (0: a still, vertical femur); an undeclared name is an error.
+    """
 
     def __init__(self, time_s: ArrayLike, flexion_rad: ArrayLike, rom: RomLimits,
-                 thigh_angle_rad: ArrayLike | None = None,
-                 thigh_rate_rad_s: ArrayLike | None = None,
-                 thigh_acc_rad_s2: ArrayLike | None = None,
-                 valid: ArrayLike | None = None) -> None:
+                 signals: Mapping[str, ArrayLike] | None = None,
+                 valid: ArrayLike | None = None, **named: ArrayLike) -> None:
+        given = dict(signals or {}, **named)
+        for name in given:
+            inputs.index(name)              # an undeclared signal: InputError naming it
         t = np.asarray(time_s, dtype=float)
         if t.ndim != 1 or len(t) < 2:
             raise ValueError('reference: time_s must be a 1-D array of at least 2 samples')
@@ -111,9 +120,8 @@ class RecordedReference:
         #: one period = first to one sample after the last sample (the mocap node's loop period)
         self.repeat = 1
         self.period_s = float(t[-1] - t[0] + np.median(np.diff(t)))
-        self.w = np.column_stack([column(thigh_angle_rad, 'thigh_angle_rad'),
-                                  column(thigh_rate_rad_s, 'thigh_rate_rad_s'),
-                                  column(thigh_acc_rad_s2, 'thigh_acc_rad_s2')])
+        #: the exogenous inputs at the samples, (n, NW), columns ``knee_model.inputs.NAMES``
+        self.w = np.column_stack([column(given.get(name), name) for name in inputs.NAMES])
 
     @classmethod
     def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits) -> 'RecordedReference':
@@ -126,10 +134,11 @@ class RecordedReference:
             raise ValueError(f'reference: side {side!r} not in the recording (found '
                              f'{", ".join(sides) or "none"})')
         return cls(angles.time_s, angles.flexion_rad[side], rom,
-                   thigh_angle_rad=angles.thigh_inclination_rad[side],
-                   thigh_rate_rad_s=angles.thigh_rate_rad_s[side],
-                   thigh_acc_rad_s2=angles.thigh_acc_rad_s2[side],
-                   valid=getattr(angles, 'valid', None))
+                   signals=inputs.recorded(angles, side), valid=getattr(angles, 'valid', None))
+
+    def frame(self, i: int) -> dict[str, float]:
+        """The exogenous inputs of sample ``i`` by name (as the mocap node publishes a frame)."""
+        return inputs.as_dict(self.w[i])
 
     @property
     def t_start(self) -> float:
@@ -163,7 +172,7 @@ class LiveReference:
         self.rom = rom
         self.last_stamp_s: float | None = None
         self._q = math.nan
-        self._w = np.zeros(NW)
+        self._w = inputs.zeros()
         self.accepted = 0
         self.rejected_non_finite = 0
         self.rejected_reordered = 0
@@ -191,11 +200,13 @@ class LiveReference:
         acc = 0.0
         if self.last_stamp_s is not None:
             with np.errstate(over='ignore'):   # tiny stamp steps: inf, clipped below
-                acc = float(np.float64(float(thigh_rate_rad_s) - self._w[1])
+                acc = float(np.float64(float(thigh_rate_rad_s) - inputs.named(self._w)['thigh_rate_rad_s'])
                             / np.float64(stamp_s - self.last_stamp_s))
             acc = min(max(acc, -MAX_LIVE_THIGH_ACC_RAD_S2), MAX_LIVE_THIGH_ACC_RAD_S2)
         self._q = float(self.rom.clamp(float(flexion_rad)))
-        self._w = np.array([float(thigh_angle_rad), float(thigh_rate_rad_s), acc])
+        self._w = inputs.vector({'thigh_angle_rad': float(thigh_angle_rad),
+                                 'thigh_rate_rad_s': float(thigh_rate_rad_s), 'thigh_acc_rad_s2': acc},
+                                'live reference')
         self.last_stamp_s = stamp_s
         self.accepted += 1
         return True

@@ -1,7 +1,8 @@
 """The one summariser of a run: the ``summary.json`` numbers from the run's time series.
 
 ``knee simulate`` (the offline closed loop) and ``knee launch`` (the bag of the ROS graph) both
-reduce their run to the same columns (``timeseries.csv``, docs/INTERNAL_API.md) and call
+reduce their run to the same columns (``timeseries.csv``, docs/INTERNAL_API.md), declared once
+in :data:`TIMESERIES` (name, unit, the plant output each shows and its scale), and call
 :func:`summarise` on them, so a number means the same in both.
 
 Definitions:
@@ -31,6 +32,89 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+_DEG_PER_RAD = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class Column:
+    """One ``timeseries.csv`` column.
+
+    ``name`` carries the unit (``_deg``, ``_mm``, ``_n`` ...; ``unit`` spells it out, ``''`` for
+    text); ``output``: the plant output (SI, ``knee_model``'s name) the column shows as
+    ``output * scale``, ``None`` for a column the run writes itself (time, reference, command,
+    solver, supervisor); ``orthosis``: an orthosis-mode column; ``text``: not a number;
+    ``contract``: one of the agreed columns (docs/INTERNAL_API.md), else an addition;
+    ``launch``: a launched run's file (from the bag) has it too."""
+
+    name: str
+    unit: str
+    output: str | None = None
+    scale: float = 1.0
+    orthosis: bool = False
+    text: bool = False
+    contract: bool = True
+    launch: bool = True
+
+    def value(self, outputs: Mapping[str, float]) -> float:
+        """The column's value from the plant's outputs (NaN when the output is absent)."""
+        if self.output is None:
+            raise ValueError(f"timeseries column '{self.name}' is not a plant output")
+        return float(outputs.get(self.output, math.nan)) * self.scale
+
+
+#: the columns of ``timeseries.csv``, in their order (docs/INTERNAL_API.md "Run directory").
+TIMESERIES: tuple[Column, ...] = (
+    Column('time_s', 's'),
+    Column('reference_knee_flexion_deg', 'deg'),
+    Column('knee_flexion_deg', 'deg', 'knee_flexion_rad', _DEG_PER_RAD),
+    Column('knee_error_deg', 'deg'),
+    Column('command_m', 'm'),
+    Column('quadriceps_tension_n', 'N', 'quadriceps_tension_n'),
+    Column('patellar_ligament_tension_n', 'N', 'patellar_ligament_tension_n'),
+    Column('acl_tension_n', 'N', 'acl_tension_n'),
+    Column('pcl_tension_n', 'N', 'pcl_tension_n'),
+    Column('contact_force_n', 'N', 'contact_force_n'),
+    Column('tibia_ap_translation_mm', 'mm', 'tibia_ap_translation_m', 1e3),
+    Column('patella_flexion_deg', 'deg', 'patella_flexion_rad', _DEG_PER_RAD),
+    Column('solve_time_ms', 'ms'),
+    Column('solver_ok', '1'),
+    Column('hinge_angle_deg', 'deg', 'hinge_angle_rad', _DEG_PER_RAD, orthosis=True),
+    Column('hinge_torque_nm', 'N·m', 'hinge_torque_nm', orthosis=True),
+    Column('screw_length_m', 'm', 'screw_length_m', orthosis=True),
+    Column('screw_force_n', 'N', 'screw_force_n', orthosis=True),
+    Column('motor_torque_nm', 'N·m', 'motor_torque_nm', orthosis=True),
+    Column('motor_speed_rad_s', 'rad/s', 'motor_speed_rad_s', orthosis=True),
+    Column('thigh_strap_displacement_mm', 'mm', 'thigh_strap_displacement_m', 1e3, orthosis=True),
+    Column('thigh_strap_force_n', 'N', 'thigh_strap_force_n', orthosis=True),
+    Column('shank_strap_displacement_mm', 'mm', 'shank_strap_displacement_m', 1e3, orthosis=True),
+    Column('shank_strap_force_n', 'N', 'shank_strap_force_n', orthosis=True),
+    # additions: the recorded (unclipped) knee angle, the supervisor's state, the limits binding
+    # in the first move (offline), whether the plant's sample is valid (knee_model.validity), the
+    # supervisor's reason while it is not in normal operation
+    Column('recorded_knee_flexion_deg', 'deg', contract=False),
+    Column('supervisor_state', '', text=True, contract=False),
+    Column('binding', '', text=True, contract=False, launch=False),
+    Column('model_valid', '1', contract=False),
+    Column('supervisor_reason', '', text=True, contract=False),
+)
+COLUMNS: Mapping[str, Column] = {c.name: c for c in TIMESERIES}
+#: the agreed columns of every run, those an orthosis-mode run adds, and the additions.
+TIMESERIES_COLUMNS: tuple[str, ...] = tuple(c.name for c in TIMESERIES if c.contract and not c.orthosis)
+ORTHOSIS_COLUMNS: tuple[str, ...] = tuple(c.name for c in TIMESERIES if c.contract and c.orthosis)
+EXTRA_COLUMNS: tuple[str, ...] = tuple(c.name for c in TIMESERIES if not c.contract)
+
+
+def timeseries_columns(mode: str, launch: bool = False) -> tuple[str, ...]:
+    """The ``timeseries.csv`` header of a run in ``mode``: ``knee simulate``'s (every column in
+    :data:`TIMESERIES` order), or with ``launch`` a launched run's (its columns, the numbers
+    first, then the text)."""
+    cols = [c for c in TIMESERIES if mode == 'orthosis' or not c.orthosis]
+    if not launch:
+        return tuple(c.name for c in cols)
+    cols = [c for c in cols if c.launch]
+    return tuple(c.name for c in cols if not c.text) + tuple(c.name for c in cols if c.text)
+
 
 #: cycles at the start and the end of a run compared for drift.
 DRIFT_FIRST_CYCLES = 5

@@ -413,10 +413,12 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
     """Orthosis-mode closed loop over the frames ``sl`` with the project controller: the
     controller node's core (``knee_orthosis_ctrl.closed_loop.Controller``: recorded-reference
     preview, MPC, supervisor) and the model node's core (``knee_model.plant.Plant``, femur motion
-    through its ``ThighInput``), stepped as ``knee_orthosis_ctrl.closed_loop.simulate`` steps them,
-    with this design's model and range-of-motion limits.  None if the plant diverged."""
-    from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS, Plant, ThighInput, joint_rows
-    from knee_orthosis_ctrl.closed_loop import Controller
+    through its ``ThighInput``) on the one loop engine of ``knee simulate``
+    (``knee_orthosis_ctrl.closed_loop.run_closed_loop``), with this design's model and
+    range-of-motion limits; one step per frame, at ``t0 + k dt`` (``FloatClock``).  None if the
+    plant diverged."""
+    from knee_model.plant import Plant
+    from knee_orthosis_ctrl.closed_loop import Controller, FloatClock, LoopStep, run_closed_loop
     from knee_orthosis_ctrl.params import load_controller_params
     from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
 
@@ -431,33 +433,25 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
                             thigh_acc_rad_s2=case.thigh_acc_rad_s2[sl])
     plant = Plant(None, mode='orthosis', integration_rate_hz=max(1000.0, rate), publish_rate_hz=rate,
                   initial_flexion_rad=float(ref.flexion_rad[0]), model=dyn)
-    thigh = ThighInput(rate_hz=rate)
     t0 = ref.t_start
     ctl = Controller(dyn, params, reference=ref, u0=float(plant.u[0]), t0=t0, compile=False)
-    outputs = dyn.outputs(plant.x, plant.u, plant.w)
     n = len(t)
     cols: dict[str, list[float]] = {k: [] for k in SIM_COLUMNS}
-    err, times = [], []
-    for k in range(n):
-        tk = t0 + k * params.dt_s
-        i = min(int(round((tk - t0) * rate)), n - 1)
-        thigh.update(tk, float(ref.w[i, 0]), float(ref.w[i, 1]))
-        plant.w = np.asarray(thigh.w, float)
-        names, pos, vel, _ = joint_rows(outputs, KNEE_JOINTS)
-        knee_js = {nm: (p_, v_) for nm, p_, v_ in zip(names, pos, vel)}
-        names, pos, vel, _ = joint_rows(outputs, ORTHOSIS_JOINTS)
-        orth_js = {nm: (p_, v_) for nm, p_, v_ in zip(names, pos, vel)}
-        ctl.offer_state(tk, knee_js, orth_js)
-        step = ctl.step(tk)
-        times.append(tk)
-        err.append(float(outputs.get('knee_flexion_rad', plant.x[0])) - step.reference_rad)
+    err: list[float] = []
+    times: list[float] = []
+
+    def collect(s: LoopStep) -> bool:
+        """Keep the step's outputs; stop when the plant diverged."""
+        times.append(s.t)
+        err.append(float(s.knee_flexion_rad) - s.control.reference_rad)
         for c in SIM_COLUMNS:
-            if c in outputs:
-                cols[c].append(float(outputs[c]))
-        plant.set_command(step.u)
-        outputs = plant.advance()
-        if plant.nonfinite_ticks:
-            return None
+            if c in s.outputs:
+                cols[c].append(float(s.outputs[c]))
+        return plant.nonfinite_ticks > 0
+
+    run_closed_loop(plant, ctl, ref, n, clock=FloatClock(t0, params.dt_s), on_step=collect)
+    if plant.nonfinite_ticks:
+        return None
     seg = {c: np.asarray(v) for c, v in cols.items() if len(v) == n}
     seg['time_s'] = np.asarray(times)
     seg['knee_error_rad'] = np.asarray(err)
