@@ -72,8 +72,22 @@ def tile_sample(out: Path, minutes: float, shift: bool = True) -> int:
     if analogs.size:
         c['data']['analogs'] = np.tile(analogs, (1, 1, tiles))[:, :, :n * ratio]
     del c['data']['meta_points']                    # residuals / camera masks: not tiled
+    _set_last_frame(c, n)
     c.write(str(out))
     return n
+
+
+def _set_last_frame(c: ezc3d.c3d, n: int) -> None:
+    """Vicon's TRIAL:ACTUAL_END_FIELD (the last frame as two 16-bit words, low first, which
+    knee_mocap's reader prefers to the header's 16-bit frame numbers) for ``n`` frames."""
+    trial = c['parameters'].get('TRIAL', {})
+    if 'ACTUAL_START_FIELD' not in trial or 'ACTUAL_END_FIELD' not in trial:
+        return
+    start = np.asarray(trial['ACTUAL_START_FIELD']['value']).astype(np.int64).ravel()
+    first = (int(start[0]) & 0xFFFF) | ((int(start[1]) & 0xFFFF) << 16 if start.size > 1 else 0)
+    last = first + n - 1
+    words = [(last >> shift) & 0xFFFF for shift in (0, 16)]
+    trial['ACTUAL_END_FIELD']['value'] = np.array([w - 65536 if w > 32767 else w for w in words])
 
 
 def timed_interleaved(stages: dict[str, object], repeat: int) -> dict[str, float]:

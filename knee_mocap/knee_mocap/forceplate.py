@@ -3,11 +3,14 @@
 Sources
     * C3D ``FORCE_PLATFORM`` TYPE 1, 2, 3 and 4 (the C3D user guide's definitions).  After the
       reader's structural checks (:func:`knee_mocap.readers.c3d.check_size` /
-      ``check_parameters``) the file is read once more with ezc3d, plainly (header, parameters,
-      analog channels; ``extract_forceplat_data=False``), and this module checks the
-      ``FORCE_PLATFORM`` parameters itself (ezc3d throws, or computes zeros, on inconsistent
-      ones).  ezc3d 1.7 has no way to read the parameters without the data, so the analogs come
-      from that read, not from a loaded Recording.  What is ezc3d's and what is this module's:
+      ``check_parameters``) the analog channels come from the loaded Recording when one is
+      given and holds every channel (:func:`load_c3d_plates`' ``rec``; the parameters then
+      from the parameter section alone, :func:`knee_mocap.readers.c3d_layout.plan_layout`, so
+      the data are read once), else from one more plain ezc3d read (header, parameters, analog
+      channels; ``extract_forceplat_data=False``); both give the same numbers bit for bit
+      (test_forceplate_recording.py).  This module checks the ``FORCE_PLATFORM`` parameters
+      itself (ezc3d throws, or computes zeros, on inconsistent ones).  What is ezc3d's and what
+      is this module's:
 
       - ezc3d: reading the file, and the analog scaling ``(raw - OFFSET) * SCALE * GEN_SCALE``.
         It stays the reference for the TYPE 2 and 4 wrench: test_forceplate.py asserts that
@@ -463,8 +466,8 @@ def _analog_meta(params: dict, n_analog: int) -> dict[str, np.ndarray]:
                                        str(np.ravel(fmt)[0]).strip().upper() == 'UNSIGNED')))
 
 
-def _saturated(analog: np.ndarray, meta: dict[str, np.ndarray], ch: int, integer: bool
-               ) -> np.ndarray:
+def _saturated(analog: Sequence[np.ndarray], meta: dict[str, np.ndarray], ch: int,
+               integer: bool) -> np.ndarray:
     """(n,) True at samples of channel ``ch`` that are clipped.
 
     Integer files: the raw count ``value / (SCALE * GEN_SCALE) + OFFSET`` at the ADC's limit
@@ -547,29 +550,72 @@ def plate_wrench_type24(channels: np.ndarray, origin: np.ndarray, rotation: np.n
         return f_loc @ rotation.T, m_loc @ rotation.T
 
 
-def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
-                    cop_margin_m: float = DEFAULT_COP_MARGIN_M) -> GroundReactions:
-    """Force plates of a C3D file (see the module docstring); re-reads the file with ezc3d."""
-    import ezc3d
+def _recorded_analogs(path: Path, rec: Recording | None
+                      ) -> tuple[Any, Any, list[np.ndarray]] | None:
+    """``(parameters, header, analog channels)`` of C3D ``path`` without reading its data again:
+    the parameter section (:func:`knee_mocap.readers.c3d_layout.plan_layout`, ezc3d's layout)
+    and the scaled analog channels the loaded Recording ``rec`` holds, in channel order.
 
+    None (read the file again) unless ``rec`` holds every channel (labels unique) for the frames
+    and at the rate the header gives, so that the result is what a fresh read gives.
+    """
+    if rec is None or rec.fmt != 'c3d' or not rec.analogs or rec.analog_rate_hz is None:
+        return None
+    from knee_mocap.readers.c3d_layout import plan_layout
+
+    try:
+        plan = plan_layout(path)
+    except (RecordingError, ValueError, IndexError, OverflowError):
+        return None
+    header = plan.header()
+    channels = list(rec.analogs.values())
+    n_samples = plan.n_frames * plan.per_frame
+    if (plan.n_channels != len(channels) or plan.n_frames != rec.n_frames
+            or plan.first_frame != rec.first_frame or float(plan.rate) != float(rec.rate_hz)
+            or float(header['analogs']['frame_rate']) != float(rec.analog_rate_hz)
+            or any(np.shape(c) != (n_samples,) for c in channels)):
+        return None
+    return plan.params, header, channels
+
+
+def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
+                    cop_margin_m: float = DEFAULT_COP_MARGIN_M,
+                    rec: Recording | None = None) -> GroundReactions:
+    """Force plates of a C3D file (see the module docstring).
+
+    ``rec``: the file already loaded (:func:`knee_mocap.recording.load_recording`); its analog
+    channels are used with the file's parameter section instead of reading the data again with
+    ezc3d (the same numbers: test_forceplate compares both paths on every sample file with
+    plates).  Without it, or where it does not hold every channel, the file is read with ezc3d.
+    """
     from knee_mocap.readers.c3d import check_parameters, check_size
 
     check_size(path)
     check_parameters(path)
-    try:  # one read: the wrenches are computed below, not by ezc3d (see the module docstring)
-        head = ezc3d.c3d(str(path), extract_forceplat_data=False)
-    except Exception as exc:
-        raise FormatError(path, f'not a readable C3D file ({type(exc).__name__}: {exc})') from None
-    params = head['parameters']
-    point_rate = float(head['header']['points']['frame_rate'])
-    first_frame = int(head['header']['points']['first_frame']) + 1
-    n_analog = int(head['header']['analogs']['size'])
+    recorded = _recorded_analogs(path, rec)
+    channels: Sequence[np.ndarray]
+    if recorded is not None:
+        params, header, channels = recorded
+    else:
+        import ezc3d
+
+        try:  # one read: the wrenches are computed below, not by ezc3d (module docstring)
+            content = ezc3d.c3d(str(path), extract_forceplat_data=False)
+        except Exception as exc:
+            raise FormatError(path, f'not a readable C3D file ({type(exc).__name__}: {exc})'
+                              ) from None
+        params, header = content['parameters'], content['header']
+        channels = np.asarray(content['data']['analogs'], dtype=float)[0]
+        del content
+    point_rate = float(header['points']['frame_rate'])
+    first_frame = int(header['points']['first_frame']) + 1
+    n_analog = int(header['analogs']['size'])
     plates_p = _c3d_plate_params(path, params, n_analog) if 'FORCE_PLATFORM' in params else []
     if not plates_p:
         return GroundReactions(path=path, source='c3d', rate_hz=point_rate,
                                point_rate_hz=point_rate, plates=[], first_frame=first_frame,
                                threshold_n=threshold_n, message=f'no force plates in {path}')
-    analog_rate = float(head['header']['analogs']['frame_rate'])
+    analog_rate = float(header['analogs']['frame_rate'])
     if not (np.isfinite(point_rate) and point_rate > 0 and np.isfinite(analog_rate)
             and analog_rate > 0):
         raise FormatError(path, f'point rate {point_rate} / analog rate {analog_rate} Hz not'
@@ -580,9 +626,11 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
             np.issubdtype(val.dtype, np.number) else None
         want = analog_rate if grp == 'ANALOG' else point_rate
         if stated is not None and not abs(stated - want) <= 1e-3 * want:
-            ratio = stated / point_rate if grp == 'ANALOG' else analog_rate / stated
-            what = ('not an integer multiple of the point rate' if abs(ratio - round(ratio)) >
-                    1e-6 * ratio else 'not what the header says')
+            ratio = stated / point_rate if grp == 'ANALOG' else (
+                analog_rate / stated if stated else float('inf'))
+            whole = bool(np.isfinite(ratio)) and abs(ratio - round(ratio)) <= 1e-6 * abs(ratio)
+            what = 'not what the header says' if whole else \
+                'not an integer multiple of the point rate'
             raise FormatError(path, f'{grp}:RATE {stated:g} Hz is {what} ({analog_rate:g} Hz'
                               f' analog, {point_rate:g} Hz points in the header)',
                               field=f'{grp}:RATE')
@@ -590,9 +638,7 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
     if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
         raise FormatError(path, f'analog rate {analog_rate:g} Hz is not an integer multiple of'
                           f' the point rate {point_rate:g} Hz', field='ANALOG:RATE')
-    analog = np.asarray(head['data']['analogs'], dtype=float)[0]
-    del head
-    meta = _analog_meta(params, analog.shape[0])
+    meta = _analog_meta(params, len(channels))
     scale_word = 0.0
     try:
         import struct
@@ -613,11 +659,11 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
         number = i + 1
         length, mscale = _c3d_units(path, params, pp['channels'], pp['type'])
         geom = PlateGeometry.from_corners(pp['corners'] * length)
-        n = analog.shape[1]
-        ch = analog[pp['channels']]
+        ch = np.stack([np.asarray(channels[j], dtype=float) for j in pp['channels']])
+        n = ch.shape[1]
         valid = np.all(np.isfinite(ch), axis=0)
         for k in range(len(pp['channels'])):
-            sat = _saturated(analog, meta, pp['channels'][k], integer)
+            sat = _saturated(channels, meta, pp['channels'][k], integer)
             if sat.any():
                 first = int(np.flatnonzero(sat)[0])
                 gr.issues.append(Exclusion(number, first // int(round(ratio)),
@@ -733,7 +779,7 @@ def load_ground_reactions(source: str | Path | Recording,
     from knee_mocap.readers.c3d import looks_like_c3d
 
     if looks_like_c3d(head):
-        return load_c3d_plates(path, threshold_n, cop_margin_m)
+        return load_c3d_plates(path, threshold_n, cop_margin_m, rec)
     if 'endheader' in text and ('ground_force' in text or 'ground_torque' in text or
                                 path.suffix.lower() in ('.mot', '.sto')):
         return load_mot_plates(path, threshold_n)
