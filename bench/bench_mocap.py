@@ -13,11 +13,23 @@ C3D with ezc3d, then timed in the same run:
 * ``publish``         - building and publishing the JointState / Clock messages in-process on
   real DDS (no subscriber), for ``--publish-frames`` frames.
 
+Kinetics (issue 14, target: at most 2 x the bare ezc3d load of the same file): a second tiled
+copy repeats the walk without shifting it, so every tile's steps land on the sample's 3 force
+plates (1 kHz analog, 3 x 6 channels; 600,000 samples per channel in 10 minutes).  Timed in the
+same run, interleaved:
+
+* ``ezc3d load``                - the bare ``ezc3d.c3d(path)`` read of that file (the baseline);
+* ``load_recording + compute_kinetics`` - what ``knee kinetics`` computes before writing: the
+  recording, the force plates (from the recording's analog channels), the per-foot ground
+  reactions and Plug-in Gait inverse dynamics of both legs;
+* ``compute_kinetics`` alone, on the loaded recording.
+
 Frames per second are printed with the ratio of each stage's time to the ezc3d load, plus the
 machine (CPU, cores, load average, Python and library versions).  Speed assertions do not belong
 in tests; this script only prints numbers.
 
     .venv/bin/python bench/bench_mocap.py [--minutes 10] [--repeat 3] [--publish-frames 5000]
+                                          [--stages all|streams|kinetics]
 """
 from __future__ import annotations
 
@@ -134,40 +146,90 @@ def publish_rate(path: Path, frames: int) -> float:
     return n / dt
 
 
+#: kinetics target of issue 14: load + force plates + inverse dynamics vs the bare ezc3d load
+KINETICS_TARGET_X_EZC3D = 2.0
+
+
+def bench_kinetics(tmp: Path, minutes: float, repeat: int) -> None:
+    """The kinetics stages on a tiled recording whose steps all land on the force plates."""
+    from knee_mocap.kinetics import compute_kinetics
+
+    path = tmp / 'tiled_plates.c3d'
+    t0 = time.perf_counter()
+    n = tile_sample(path, minutes, shift=False)
+    print(f'\nkinetics: tiled recording over the plates: {n} frames ({n / 100.0 / 60.0:.1f} min'
+          f' at 100 Hz, 3 plates at 1 kHz), {path.stat().st_size / 1e6:.1f} MB, written in'
+          f' {time.perf_counter() - t0:.2f} s')
+    rec = load_recording(path)
+    assert rec.n_frames == n
+    kin = compute_kinetics(rec)
+    used = {s: sum(1 for c in kin.feet.contacts if c.side == s) for s in kin.joints.sides}
+    print(f'  {len(kin.feet.contacts)} plate contacts, used per foot {used}, valid knee-moment'
+          f' frames {", ".join(f"{s} {int(v.sum())}" for s, v in kin.valid.items())}')
+    del kin
+
+    def load_and_kinetics() -> object:
+        return compute_kinetics(load_recording(path))
+
+    best = timed_interleaved({
+        'ezc3d load (baseline)': lambda: ezc3d.c3d(str(path)),
+        'load_recording + compute_kinetics': load_and_kinetics,
+        'compute_kinetics (loaded rec.)': lambda: compute_kinetics(rec),
+    }, repeat)
+    t_ez = best['ezc3d load (baseline)']
+    print(f'\n{"stage":36s} {"time s":>9s} {"frames/s":>12s} {"x ezc3d":>8s}')
+    for name, t in best.items():
+        print(f'{name:36s} {t:9.3f} {n / t:12.0f} {t / t_ez:8.2f}')
+    ratio = best['load_recording + compute_kinetics'] / t_ez
+    print(f'kinetics (load + force plates + inverse dynamics) = {ratio:.2f} x the ezc3d load'
+          f' (target <= {KINETICS_TARGET_X_EZC3D:g}: '
+          f'{"met" if ratio <= KINETICS_TARGET_X_EZC3D else "missed"})')
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--minutes', type=float, default=10.0, help='length of the tiled recording')
     ap.add_argument('--repeat', type=int, default=3, help='repetitions (best time is reported)')
     ap.add_argument('--publish-frames', type=int, default=5000,
                     help='frames to publish in the DDS stage (0 = skip it)')
+    ap.add_argument('--stages', choices=('all', 'streams', 'kinetics'), default='all',
+                    help="'streams': the replay stages only; 'kinetics': the kinetics only")
     args = ap.parse_args()
     print(machine_info())
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / 'tiled.c3d'
-        t0 = time.perf_counter()
-        n = tile_sample(path, args.minutes)
-        print(f'tiled recording: {n} frames ({n / 100.0 / 60.0:.1f} min at 100 Hz), '
-              f'{path.stat().st_size / 1e6:.1f} MB, written in {time.perf_counter() - t0:.2f} s')
-        assert load_recording(path).n_frames == n
-        best = timed_interleaved({
-            'ezc3d load (baseline)': lambda: ezc3d.c3d(str(path)),
-            'load_recording': lambda: load_recording(path),
-            'build_streams, markers only': lambda: build_streams(path, imu_source='none'),
-            'build_streams + virtual IMU': lambda: build_streams(path),
-        }, args.repeat)
-        t_ez = best['ezc3d load (baseline)']
-        rows = list(best.items())
-        print(f'\n{"stage":32s} {"time s":>9s} {"frames/s":>12s} {"x ezc3d":>8s}')
-        for name, t in rows:
-            print(f'{name:32s} {t:9.3f} {n / t:12.0f} {t / t_ez:8.2f}')
-        if args.publish_frames > 0:
-            fps = publish_rate(path, min(args.publish_frames, n))
-            print(f'{"publish (DDS, fast, no sub.)":32s} {"":9s} {fps:12.0f} '
-                  f'{(n / fps) / t_ez:8.2f}   (x ezc3d: time for all {n} frames / ezc3d load)')
-        print(f'\nreplaying {n} frames in real time takes {n / 100.0:.0f} s; at the publish rate '
-              f'{"above" if args.publish_frames else "(not measured)"} fast mode needs '
-              f'{(n / fps) if args.publish_frames else float("nan"):.1f} s')
+        if args.stages != 'kinetics':
+            bench_streams(Path(tmp), args)
+        if args.stages != 'streams':
+            bench_kinetics(Path(tmp), args.minutes, args.repeat)
     return 0
+
+
+def bench_streams(tmp: Path, args: argparse.Namespace) -> None:
+    """The replay stages on a tiled recording walking on (continuous markers)."""
+    path = tmp / 'tiled.c3d'
+    t0 = time.perf_counter()
+    n = tile_sample(path, args.minutes)
+    print(f'tiled recording: {n} frames ({n / 100.0 / 60.0:.1f} min at 100 Hz), '
+          f'{path.stat().st_size / 1e6:.1f} MB, written in {time.perf_counter() - t0:.2f} s')
+    assert load_recording(path).n_frames == n
+    best = timed_interleaved({
+        'ezc3d load (baseline)': lambda: ezc3d.c3d(str(path)),
+        'load_recording': lambda: load_recording(path),
+        'build_streams, markers only': lambda: build_streams(path, imu_source='none'),
+        'build_streams + virtual IMU': lambda: build_streams(path),
+    }, args.repeat)
+    t_ez = best['ezc3d load (baseline)']
+    rows = list(best.items())
+    print(f'\n{"stage":32s} {"time s":>9s} {"frames/s":>12s} {"x ezc3d":>8s}')
+    for name, t in rows:
+        print(f'{name:32s} {t:9.3f} {n / t:12.0f} {t / t_ez:8.2f}')
+    if args.publish_frames > 0:
+        fps = publish_rate(path, min(args.publish_frames, n))
+        print(f'{"publish (DDS, fast, no sub.)":32s} {"":9s} {fps:12.0f} '
+              f'{(n / fps) / t_ez:8.2f}   (x ezc3d: time for all {n} frames / ezc3d load)')
+    print(f'\nreplaying {n} frames in real time takes {n / 100.0:.0f} s; at the publish rate '
+          f'{"above" if args.publish_frames else "(not measured)"} fast mode needs '
+          f'{(n / fps) if args.publish_frames else float("nan"):.1f} s')
 
 
 if __name__ == '__main__':

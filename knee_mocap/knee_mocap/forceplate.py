@@ -328,11 +328,16 @@ def cop_and_free_moment(force_n: np.ndarray, moment_nm: np.ndarray, ref_m: np.nd
     with np.errstate(invalid='ignore', over='ignore', divide='ignore'):
         fn = force_n @ normal
         loaded = fn > threshold_n
-        safe = np.where(loaded, fn, np.nan)
-        r = np.cross(normal, moment_nm) / safe[:, None]
-        cop = ref_m + r
-        t = np.sum((moment_nm - np.cross(r, force_n)) * normal, axis=1)
-    return cop, t[:, None] * normal, loaded
+        # computed on the loaded rows only (most analog samples of a walk are unloaded)
+        at = np.flatnonzero(loaded)
+        f, m = force_n[at], moment_nm[at]
+        r = np.cross(normal, m) / fn[at, None]
+        t = np.sum((m - np.cross(r, f)) * normal, axis=1)
+        cop = np.full(np.shape(force_n), np.nan)
+        free = np.full(np.shape(force_n), np.nan)
+        cop[at] = (ref_m[at] if np.ndim(ref_m) == 2 else ref_m) + r
+        free[at] = t[:, None] * normal
+    return cop, free, loaded
 
 
 def _finish_plate(p: PlateData, threshold_n: float) -> PlateData:
@@ -545,7 +550,7 @@ def plate_wrench_type24(channels: np.ndarray, origin: np.ndarray, rotation: np.n
         raw = np.asarray(channels, dtype=float)
         if cal is not None:
             raw = np.asarray(cal, dtype=float) @ raw
-        f_loc = raw[:3].T
+        f_loc = np.ascontiguousarray(raw[:3].T)
         m_loc = raw[3:].T + np.cross(f_loc, o)  # the moment carried from the sensor to the centre
         return f_loc @ rotation.T, m_loc @ rotation.T
 
@@ -731,7 +736,8 @@ def _check_cop(p: PlateData, gr: GroundReactions, margin_m: float, ratio: int,
                threshold_n: float) -> PlateData:
     """Refuse loaded samples whose COP falls outside the outline grown by ``margin_m``."""
     assert p.geometry is not None
-    off = p.loaded & ~p.geometry.inside(p.cop_m, margin_m)
+    off = p.loaded.copy()
+    off[off] = ~p.geometry.inside(p.cop_m[off], margin_m)
     if not off.any():
         return p
     # just above the threshold the COP is noise (c3d.org sample01: 21 N, 10 cm off): not loaded
