@@ -11,7 +11,9 @@ labels when the recording is loaded; its landmarks answer to canonical labels (`
   and malleoli, the hip centre from a hip-joint-centre landmark or the Harrington 2007
   regression; femur and tibia frames and the flexion of the tibia in the femur frame as Plug-in
   Gait builds them, so with its signs (:mod:`knee_mocap.landmarks`).  Landmarks the movement
-  trial lacks are rebuilt from a static trial through their segment's cluster (CAST).
+  trial lacks are rebuilt from a static trial through their segment's cluster (CAST).  With
+  ``knee_centre='functional'`` the knee centre is instead the point of the movement's
+  functional flexion axis (SARA, thigh and shank clusters) nearest the epicondyle midpoint.
 * ``three_point`` - the thesis's method (sections 4.4 and the appendix code): hip, knee and
   ankle points projected into the sagittal plane, the knee's interior angle by the law of
   cosines, flexion = 180 deg - interior angle, signed negative when the knee point lies
@@ -42,8 +44,8 @@ from knee_mocap import pig
 from knee_mocap.errors import MarkerError, SubjectError
 from knee_mocap.events import SIDES
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER, derivative, lowpass
-from knee_mocap.landmarks import (MIN_CLUSTER_MARKERS, harrington_hjc, midpoint_limb, rebuild,
-                                  static_positions)
+from knee_mocap.landmarks import (MIN_CLUSTER_MARKERS, cluster_poses, functional_centre,
+                                  harrington_hjc, midpoint_limb, rebuild, static_positions)
 from knee_mocap.markersets import (HIP_LANDMARKS, METHOD_LANDMARKS, MarkerSet, builtin_sets,
                                    canonical, vocabulary)
 from knee_mocap.recording import LabelDict, Recording, load_recording
@@ -54,6 +56,8 @@ METHODS = ('auto', 'pig', 'midpoint', 'three_point')
 PREFIX = pig.SIDE_PREFIX
 #: names of a trochanter ("hip") marker per side for the three-point method (aliases also apply).
 HIP_MARKERS = ('HIP', 'GTR', 'TROC')
+#: knee centres of the midpoint method: the epicondyle midpoint, or the functional axis's point.
+KNEE_CENTRES = ('epicondyles', 'functional')
 
 
 @dataclass
@@ -337,11 +341,43 @@ def available_sides(rec: Recording, method: str, static: Recording | str | Path 
     return ()
 
 
+def _functional_clusters(land: _Landmarks, side: str) -> tuple[list[str], list[str]] | None:
+    """Thigh and shank clusters for the functional knee centre, when both have three markers in
+    both trials and the static trial has both epicondyles; else None."""
+    st = land.static
+    if st is None:
+        return None
+    if not all(canonical(lm, side) in st.markers for lm in ('KNE', 'KNM')):
+        return None
+    thigh = [m for m in land.ms.cluster('thigh', side) if m in land.rec.markers and m in st.markers]
+    shank = [m for m in land.ms.cluster('shank', side) if m in land.rec.markers and m in st.markers]
+    if min(len(thigh), len(shank)) < MIN_CLUSTER_MARKERS:
+        return None
+    return thigh, shank
+
+
+def _functional_knee(land: _Landmarks, side: str, clusters: tuple[list[str], list[str]],
+                     mk: LabelDict, n: int) -> tuple[np.ndarray, float] | None:
+    """The knee centre on the movement's functional flexion axis (SARA), or None."""
+    st = land.static
+    assert st is not None
+    thigh, shank = clusters
+    epi = [canonical('KNE', side), canonical('KNM', side)]
+    try:
+        ref = static_positions(st.markers, thigh + shank + epi)
+    except ValueError:
+        return None
+    prior = 0.5 * (ref[epi[0]] + ref[epi[1]])
+    return functional_centre(cluster_poses({m: ref[m] for m in thigh}, mk, n),
+                             cluster_poses({m: ref[m] for m in shank}, mk, n), prior)
+
+
 def compute_knee_angles(rec: Recording, method: str = 'auto',
                         subject: SubjectMeasurements | None = None,
                         cutoff_hz: float | None = DEFAULT_CUTOFF_HZ, order: int = DEFAULT_ORDER,
                         sides: tuple[str, ...] | None = None,
-                        static: Recording | str | Path | None = None) -> KneeAngles:
+                        static: Recording | str | Path | None = None,
+                        knee_centre: str = 'epicondyles') -> KneeAngles:
     """Knee flexion, its rate, and thigh inclination (+ rate, acceleration) for each side.
 
     ``method``: one of :data:`METHODS` (``auto``: the recording's marker set's method, falling
@@ -351,9 +387,16 @@ def compute_knee_angles(rec: Recording, method: str = 'auto',
     PROCESSING).  ``cutoff_hz=None`` (or 0) skips the marker filter.  Frames where a marker used
     is missing (inside a gap longer than ``rec.max_gap_s``) are NaN and ``valid`` is False there.
     A missing landmark is a :class:`MarkerError` naming its marker and what would provide it.
+    ``knee_centre`` (method ``midpoint``): ``epicondyles``, the midpoint of the epicondyles; or
+    ``functional``, the point of the movement's functional flexion axis (SARA, from the thigh
+    and shank clusters, :func:`knee_mocap.landmarks.functional_centre`) nearest the static
+    trial's epicondyle midpoint, where the static trial and both clusters allow it (else the
+    midpoint, said in ``notes``).
     """
     if method not in METHODS:
         raise ValueError(f"method '{method}' not one of {', '.join(METHODS)}")
+    if knee_centre not in KNEE_CENTRES:
+        raise ValueError(f"knee_centre '{knee_centre}' not one of {', '.join(KNEE_CENTRES)}")
     ms = _marker_set(rec)
     land = _Landmarks(rec, ms, static)
     method, sides, notes = _choose(land, method, sides)
@@ -398,6 +441,14 @@ def compute_knee_angles(rec: Recording, method: str = 'auto',
                 seg = vocabulary()[lm].segment
                 static_lms.setdefault((seg, side), []).append(lm)
                 names.update(land.cluster(seg, side))
+    functional = ({side: _functional_clusters(land, side) for side in sides}
+                  if method == 'midpoint' and knee_centre == 'functional' else {})
+    for side, clusters in functional.items():
+        if clusters is None:
+            notes.append(f'{side}: knee centre at the epicondyle midpoint (a functional centre needs'
+                         ' the static trial with both epicondyles and thigh and shank clusters)')
+        else:
+            names.update(clusters[0] + clusters[1])
     if method == 'pig':
         for nm in names:
             rec.markers[nm]  # raises MarkerError naming the file and marker if unknown/empty
@@ -416,6 +467,18 @@ def compute_knee_angles(rec: Recording, method: str = 'auto',
             mk[c] = arr
         notes.append(f"{side}: {', '.join(lms)} rebuilt from the static trial {st.path.name}"
                      f" through the {seg} cluster {', '.join(cluster)} (CAST)")
+    kjc_functional: dict[str, np.ndarray] = {}
+    for side, clusters in functional.items():
+        if clusters is not None:
+            centre = _functional_knee(land, side, clusters, mk, n)
+            if centre is None:
+                notes.append(f'{side}: knee centre at the epicondyle midpoint (the movement has too'
+                             ' little knee flexion to fix a functional axis)')
+            else:
+                kjc_functional[side] = centre[0]
+                notes.append(f'{side}: knee centre on the functional flexion axis of the movement'
+                             f' (SARA, thigh and shank clusters, conditioning {centre[1]:.2f}),'
+                             " nearest the static trial's epicondyle midpoint")
     fwd = sagittal_forward(mk, up, n)
 
     hjc: dict[str, np.ndarray] = {}
@@ -450,7 +513,8 @@ def compute_knee_angles(rec: Recording, method: str = 'auto',
             knee_pt = limb.kjc[side]
         elif method == 'midpoint':
             knee_pt, _, femur, tibia = midpoint_limb(hip_pt, mk[p + 'KNE'], mk[p + 'KNM'],
-                                                     mk[p + 'ANK'], mk[p + 'ANM'], side)
+                                                     mk[p + 'ANK'], mk[p + 'ANM'], side,
+                                                     kjc_functional.get(side))
             flex = pig.cardan_yxz(femur, tibia)[0]
         else:
             knee_pt = mk[p + 'KNE']

@@ -9,6 +9,10 @@
   J Biomech 26:1473; the SVD solution), using the cluster markers seen in that frame (at least
   three).  Storing the landmark in a technical frame of the cluster and rebuilding it is the
   same operation; the least-squares fit uses every marker of the cluster.
+* **Functional knee centre** (SARA, Ehrig et al. 2007, "A survey of formal methods for
+  determining functional joint axes", J Biomech 40:2150-2157): the flexion axis fixed in both
+  the thigh and the shank cluster, by least squares over the movement's frames; the knee centre
+  is its point nearest the static trial's epicondyle midpoint (:func:`functional_centre`).
 * **Harrington hip joint centre** (Harrington et al. 2007, "Prediction of the hip joint centre in
   adults, children, and patients with cerebral palsy based on magnetic resonance imaging",
   J Biomech 40:595-602): in the pelvis frame (origin mid-ASIS), from the pelvis width PW
@@ -38,6 +42,9 @@ HARRINGTON_INFERIOR = (0.30, 0.0109)    # z = -(0.30 PW + 10.9 mm)
 HARRINGTON_LATERAL = (0.33, 0.0073)     # |y| = 0.33 PW + 7.3 mm
 #: fewest markers of a cluster that fix its pose in a frame.
 MIN_CLUSTER_MARKERS = 3
+#: least conditioning (fifth / first singular value) of the functional-axis system that fixes the
+#: knee axis: a hinge moved through 30 deg gives 0.09, through 60 deg 0.18 (the Rajagopal walk 0.19).
+MIN_AXIS_CONDITION = 0.1
 
 
 def harrington_hjc(lasi: np.ndarray, rasi: np.ndarray, sacrum: np.ndarray
@@ -84,32 +91,82 @@ def rigid_fit(ref: np.ndarray, cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return r, t
 
 
-def rebuild(static_cluster: Mapping[str, np.ndarray], static_points: Mapping[str, np.ndarray],
-            motion: Mapping[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
-    """CAST: the ``static_points`` (landmark -> static position), rebuilt in each of the ``n``
-    frames of the movement from the cluster markers (``static_cluster`` name -> static position,
-    ``motion`` name -> (n, 3)).  NaN in frames with fewer than three cluster markers."""
+def cluster_poses(static_cluster: Mapping[str, np.ndarray], motion: Mapping[str, np.ndarray],
+                  n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of a cluster in each of the ``n`` frames: the least-squares rigid transform
+    (``R (n,3,3)``, ``t (n,3)``) of its static shape (``static_cluster`` name -> static position)
+    onto the frame's markers seen (``motion`` name -> (n, 3)), NaN in frames with fewer than
+    three."""
     names = list(static_cluster)
     cur = np.stack([np.asarray(motion[m], dtype=float) for m in names], axis=1)   # (n, k, 3)
     ref = np.stack([static_cluster[m] for m in names])                            # (k, 3)
     seen = np.all(np.isfinite(cur), axis=2)                                        # (n, k)
-    pts = np.stack([static_points[p] for p in static_points])                     # (p, 3)
-    out = np.full((n, len(static_points), 3), np.nan)
+    rot = np.full((n, 3, 3), np.nan)
+    trans = np.full((n, 3), np.nan)
     for mask in {tuple(row) for row in seen}:
         cols = np.flatnonzero(mask)
         if cols.size < MIN_CLUSTER_MARKERS:
             continue
         frames = np.flatnonzero(np.all(seen == np.array(mask), axis=1))
-        r, t = rigid_fit(ref[cols], cur[np.ix_(frames, cols)])
-        out[frames] = np.einsum('nij,pj->npi', r, pts) + t[:, None, :]
+        rot[frames], trans[frames] = rigid_fit(ref[cols], cur[np.ix_(frames, cols)])
+    return rot, trans
+
+
+def rebuild(static_cluster: Mapping[str, np.ndarray], static_points: Mapping[str, np.ndarray],
+            motion: Mapping[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """CAST: the ``static_points`` (landmark -> static position), rebuilt in each of the ``n``
+    frames of the movement from the cluster markers (``static_cluster`` name -> static position,
+    ``motion`` name -> (n, 3)).  NaN in frames with fewer than three cluster markers."""
+    rot, trans = cluster_poses(static_cluster, motion, n)
+    pts = np.stack([static_points[p] for p in static_points])                     # (p, 3)
+    out = np.einsum('nij,pj->npi', rot, pts) + trans[:, None, :]
     return {p: out[:, k, :] for k, p in enumerate(static_points)}
 
 
+def functional_centre(proximal: tuple[np.ndarray, np.ndarray], distal: tuple[np.ndarray, np.ndarray],
+                      prior: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Knee centre on the functional flexion axis (SARA, Ehrig et al. 2007, "A survey of formal
+    methods for determining functional joint axes", J Biomech 40:2150-2157).
+
+    ``proximal`` and ``distal`` are the two clusters' poses (:func:`cluster_poses`, both
+    relative to the static trial's coordinates).  SARA finds the axis fixed in both clusters:
+    points ``c1``, ``c2`` (static coordinates) with ``R1 c1 + t1 = R2 c2 + t2`` in every frame,
+    by least squares; the singular direction of that system is the axis.  Along the axis the
+    point nearest ``prior`` (the static trial's epicondyle midpoint, in both clusters) is taken.
+    Returns the centre in every frame (the mean of its two cluster positions where both are
+    seen, else the one seen) and the axis's conditioning (fifth / first singular value), or
+    None when the movement does not fix the axis (fewer than 10 frames or conditioning below
+    :data:`MIN_AXIS_CONDITION`, i.e. too little knee flexion)."""
+    r1, t1 = proximal
+    r2, t2 = distal
+    both = np.all(np.isfinite(t1), axis=1) & np.all(np.isfinite(t2), axis=1)
+    if both.sum() < 10:
+        return None
+    a = np.concatenate([r1[both], -r2[both]], axis=2).reshape(-1, 6)
+    b = (t2[both] - t1[both]).reshape(-1)
+    lam, vec = np.linalg.eigh(a.T @ a)          # ascending; lam = singular values squared
+    condition = float(np.sqrt(max(lam[1], 0.0) / lam[-1]))
+    if condition < MIN_AXIS_CONDITION:
+        return None
+    atb = a.T @ b
+    x = vec[:, 1:] @ ((vec[:, 1:].T @ atb) / lam[1:])   # the least-squares point, axis left out
+    axis = vec[:, 0]
+    x = x + axis * (axis @ (np.concatenate([prior, prior]) - x))
+    k1 = np.einsum('nij,j->ni', r1, x[:3]) + t1
+    k2 = np.einsum('nij,j->ni', r2, x[3:]) + t2
+    centre = np.where(np.isfinite(k1) & np.isfinite(k2), 0.5 * (k1 + k2),
+                      np.where(np.isfinite(k1), k1, k2))
+    return centre, condition
+
+
 def midpoint_limb(hjc: np.ndarray, kne: np.ndarray, knm: np.ndarray, ank: np.ndarray,
-                  anm: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray, Frames, Frames]:
-    """Knee and ankle centres as epicondyle / malleolus midpoints, with the femur and tibia
-    frames (:func:`knee_mocap.pig.segment_frame`, the lateral landmark fixing x)."""
-    kjc = 0.5 * (kne + knm)
+                  anm: np.ndarray, side: str, kjc: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, Frames, Frames]:
+    """Knee and ankle centres as epicondyle / malleolus midpoints (or the knee centre ``kjc``
+    given, e.g. :func:`functional_centre`), with the femur and tibia frames
+    (:func:`knee_mocap.pig.segment_frame`, the lateral landmark fixing x)."""
+    if kjc is None:
+        kjc = 0.5 * (kne + knm)
     ajc = 0.5 * (ank + anm)
     femur = segment_frame(kjc, hjc, kne, side)
     tibia = segment_frame(ajc, kjc, ank, side)

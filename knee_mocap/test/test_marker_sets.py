@@ -15,7 +15,7 @@ import scipy.io as sio
 from conftest import DATA, PIG_STATIC, PIG_WALK
 from knee_mocap.angles import compute_knee_angles
 from knee_mocap.errors import ConfigError, FormatError, MarkerError, SubjectError
-from knee_mocap.landmarks import rebuild, static_positions
+from knee_mocap.landmarks import cluster_poses, functional_centre, rebuild, static_positions
 from knee_mocap.markersets import builtin_sets, load_marker_set, recognise
 from knee_mocap.readers.nexus_csv import write_nexus_csv
 from knee_mocap.readers.trc import write_trc
@@ -94,6 +94,58 @@ def test_rajagopal_set_with_static_is_plug_in_gait(tmp_path, pig_walk, pig_stati
         assert float(np.nanmax(np.abs(hip))) < 0.01
         assert ka.thigh_acc_rad_s2[side].shape == ka.time_s.shape
     np.testing.assert_allclose(ka.progression, pig_angles.progression, atol=1e-3)
+    # the functional knee centre is not Plug-in Gait's (the chord function's) knee centre: on
+    # this walk it sits 11-12 mm anterior and 7 mm distal of it, and flexion reads about 4 deg
+    # more (measured +4.2 / +3.9 deg)
+    fn = compute_knee_angles(load_recording(mv), static=st, knee_centre='functional')
+    for side in ('left', 'right'):
+        assert any(n.startswith(f'{side}: knee centre on the functional flexion axis')
+                   for n in fn.notes)
+        diff = np.degrees(fn.flexion_rad[side] - pig_angles.flexion_rad[side])
+        assert 3.0 < float(np.nanmean(diff)) < 5.5 and float(np.nanstd(diff)) < 1.0
+
+
+def _rot(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations (n,3,3) about the unit ``axis`` by ``angle`` (n,) (Rodrigues)."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.asarray(angle)[:, None, None]
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
+
+
+def test_functional_centre_of_a_hinge() -> None:
+    """SARA on an exact hinge: the thigh cluster moves freely, the shank turns 0-65 deg about a
+    thigh-fixed axis; the centre is the axis point nearest the prior, in every frame."""
+    rng = np.random.default_rng(3)
+    n = 200
+    axis = np.array([0.95, 0.1, 0.2]) / np.linalg.norm([0.95, 0.1, 0.2])
+    centre = np.array([0.1, 0.45, -0.05])
+    thigh = {f'T{i}': centre + rng.normal(0, 0.08, 3) + [0, 0.2, 0] for i in range(4)}
+    shank = {f'S{i}': centre + rng.normal(0, 0.08, 3) - [0, 0.2, 0] for i in range(4)}
+    r1 = _rot(np.array([0.0, 1.0, 0.0]), np.linspace(0, 1.0, n)) @ _rot(
+        np.array([1.0, 0.0, 0.0]), 0.3 * np.sin(np.linspace(0, 6, n)))
+    t1 = np.stack([np.linspace(0, 1.5, n), 0.02 * np.sin(np.linspace(0, 9, n)), np.zeros(n)], 1)
+    knee = np.radians(32.5 - 32.5 * np.cos(np.linspace(0, 4 * np.pi, n)))
+    r2 = r1 @ _rot(axis, knee)
+    # shank pose: x -> r1 (R_knee (x - c) + c) + t1
+    t2 = t1 + np.einsum('nij,j->ni', r1, centre) - np.einsum('nij,j->ni', r2, centre)
+    motion = {m: np.einsum('nij,j->ni', r1, p) + t1 for m, p in thigh.items()}
+    motion.update({m: np.einsum('nij,j->ni', r2, p) + t2 for m, p in shank.items()})
+    motion['T0'][5:9] = np.nan          # a gap in one thigh marker: three are enough
+    prior = centre + 0.03 * axis + 0.01 * np.cross(axis, [0.0, 0.0, 1.0])
+    got = functional_centre(cluster_poses(thigh, motion, n), cluster_poses(shank, motion, n),
+                            prior)
+    assert got is not None
+    on_axis = centre + 0.03 * axis
+    want = np.einsum('nij,j->ni', r1, on_axis) + t1
+    np.testing.assert_allclose(got[0], want, atol=1e-9)
+    assert 0.15 < got[1] < 0.3
+    # a knee that hardly moves does not fix the axis
+    still = {m: np.einsum('nij,j->ni', r1, p) + t1 for m, p in thigh.items()}
+    r2s = r1 @ _rot(axis, np.radians(10 + 2 * np.sin(np.linspace(0, 9, n))))
+    t2s = t1 + np.einsum('nij,j->ni', r1, centre) - np.einsum('nij,j->ni', r2s, centre)
+    still.update({m: np.einsum('nij,j->ni', r2s, p) + t2s for m, p in shank.items()})
+    assert functional_centre(cluster_poses(thigh, still, n), cluster_poses(shank, still, n),
+                             prior) is None
 
 
 def test_rajagopal_set_without_static_says_three_point(tmp_path, pig_walk, pig_angles) -> None:
@@ -244,17 +296,23 @@ def _ik_reference() -> dict[str, np.ndarray]:
 
 
 def test_rajagopal_walk_against_opensim_ik() -> None:
-    """The real Stanford-set walk with its static trial (CAST) against OpenSim 4.6's Scale + IK
-    knee_angle (reference/make_reference_ik.py).  Right 1.67 deg RMSE; left 7.9 deg, a -7.3 deg
-    offset: the left thigh cluster rebuilds the left knee marker 25 mm from where the walk
-    measures it (right 12 mm), so the static trial's left medial epicondyle does not sit where
-    the walk's cluster puts it (docs/mocap.md, "OpenSim")."""
+    """The real Stanford-set walk with its static trial against OpenSim 4.6's Scale + IK
+    knee_angle (reference/make_reference_ik.py).  With the knee centre on the walk's functional
+    flexion axis (SARA): left 1.74, right 1.47 deg RMSE.  With the epicondyle midpoint (CAST):
+    right 1.67, left 7.9 deg, a -7.3 deg offset: the static trial's left thigh cluster -> knee
+    relation is not the walk's (docs/mocap.md, "OpenSim")."""
     ref = _ik_reference()
     rec = load_recording(RAJ_WALK)
+    fn = compute_knee_angles(rec, static=RAJ_STATIC, knee_centre='functional')
+    assert fn.marker_set == 'rajagopal' and fn.method == 'midpoint'
+    np.testing.assert_allclose(fn.time_s, ref['time'], atol=1e-9)
+    for side in ('left', 'right'):
+        assert rmse_deg(fn.flexion_rad[side], ref[side]) < 2.0
+        assert any(n.startswith(f'{side}: knee centre on the functional flexion axis')
+                   for n in fn.notes)
     ka = compute_knee_angles(rec, static=RAJ_STATIC)
     assert ka.marker_set == 'rajagopal' and ka.method == 'midpoint'
-    np.testing.assert_allclose(ka.time_s, ref['time'], atol=1e-9)
-    assert rmse_deg(ka.flexion_rad['right'], ref['right']) < 3.0
+    assert rmse_deg(ka.flexion_rad['right'], ref['right']) < 2.0
     err_left = np.degrees(ka.flexion_rad['left'] - ref['left'])
     assert float(np.sqrt(np.mean(err_left ** 2))) < 9.0
     assert -8.5 < float(np.mean(err_left)) < -6.0 and float(np.std(err_left)) < 3.5
@@ -267,12 +325,27 @@ def test_rajagopal_walk_against_opensim_ik() -> None:
         knee = rebuild({m: pos[m] for m in th}, {s + 'KNE': pos[s + 'KNE']}, rec.markers,
                        rec.n_frames)[s + 'KNE']
         gap_mm[s] = 1000 * float(np.mean(np.linalg.norm(knee - rec.markers[s + 'KNE'], axis=1)))
+        # the cluster itself is rigid across the trials (its distances agree within 1 mm) but
+        # every thigh marker is closer to the lateral knee marker in the walk, on the left even
+        # with the knee straight (OpenSim flexion < 10 deg: 8-16 mm; right 1-2 mm)
+        straight = ref['left' if s == 'L' else 'right'] < np.radians(10.0)
+        for i, a in enumerate(th):
+            for b in th[i + 1:]:
+                d_st = np.linalg.norm(pos[a] - pos[b])
+                d_mv = np.nanmedian(np.linalg.norm(rec.markers[a] - rec.markers[b], axis=1))
+                assert abs(d_mv - d_st) < 0.0015
+            d_st = np.linalg.norm(pos[a] - pos[s + 'KNE'])
+            d_mv = np.nanmedian(np.linalg.norm(rec.markers[a] - rec.markers[s + 'KNE'],
+                                               axis=1)[straight])
+            assert (d_st - d_mv > 0.008) if s == 'L' else (abs(d_st - d_mv) < 0.0025)
     assert gap_mm['L'] > 20.0 and gap_mm['R'] < 15.0
     # without the static trial: the three-point estimate, and it says so
     est = compute_knee_angles(rec)
     assert est.method == 'three_point' and est.notes[1].startswith('only a three-point')
     for side in ('left', 'right'):
         assert rmse_deg(est.flexion_rad[side], ref[side]) < 6.0
+    with pytest.raises(ValueError, match="knee_centre 'hinge' not one of"):
+        compute_knee_angles(rec, knee_centre='hinge')
 
 
 # --------------------------------------------------------------------------- command line
