@@ -347,8 +347,12 @@ def test_markers_without_plug_in_gait_set_still_publish_vicon(tmp_path) -> None:
     c.write(str(path))
     s = build_streams(path, method='three_point')
     assert s.vicon is not None and s.vicon.valid.mean() > 0.9
-    assert s.imu is None and len(s.notes) == 1
-    assert "marker 'LASI'" in s.notes[0] or "marker 'RASI'" in s.notes[0]
+    # two notes, each naming what is missing: the virtual IMU and the kinetics both need the pelvis
+    assert s.imu is None and not s.kinetics and len(s.notes) == 2
+    imu_note, kinetics_note = s.notes
+    assert imu_note.startswith('no virtual IMU stream')
+    assert "marker 'LASI'" in imu_note or "marker 'RASI'" in imu_note
+    assert kinetics_note.startswith('no kinetics topics')
 
 
 def test_kinetics_topics_carry_the_ground_and_ankle_loads(ros, streams, tmp_path) -> None:
