@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from knee_mocap.angles import METHODS, KneeAngles, compute_knee_angles
+from knee_mocap.angles import KNEE_CENTRES, METHODS, KneeAngles, compute_knee_angles
 from knee_mocap.events import EVENT_SOURCES, GaitEvent, detect_events, full_cycles, normalise_cycles
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
 from knee_mocap.recording import (DEFAULT_MAX_GAP_S, FORMATS, Recording, load_aliases,
@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='static trial with the anatomical landmarks the movement lacks '
                              '(rebuilt through the segment clusters, CAST); default: the '
                              "subject file's static_trial")
+    parser.add_argument('--knee-centre', choices=KNEE_CENTRES, default='epicondyles',
+                        help="knee centre of the epicondyle sets (method midpoint): "
+                             "'epicondyles', their midpoint (default), or 'functional', the "
+                             "point of the movement's flexion axis (SARA, Ehrig 2007) nearest "
+                             'it: for a static trial whose cluster sits differently from the '
+                             'movement (docs/mocap.md, "Validation against OpenSim")')
     parser.add_argument('--trial', default=None, metavar='NAME',
                         help='the structure to read from a .mat file holding several '
                              '(MoCap Toolbox); they are listed when it is needed')
@@ -258,14 +264,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         ka = compute_knee_angles(rec, args.method, subject=subject,
                                  cutoff_hz=args.cutoff_hz or None, order=args.order,
-                                 static=static)
+                                 static=static, knee_centre=args.knee_centre)
     except SubjectError:
         if subject is not None or not sys.stdin.isatty():
             raise
         # Plug-in Gait without measurements, on a terminal: ask for the few values it needs
         ka = compute_knee_angles(rec, args.method, subject=ask_subject(rec.path, rec.subject),
                                  cutoff_hz=args.cutoff_hz or None, order=args.order,
-                                 static=static)
+                                 static=static, knee_centre=args.knee_centre)
     method = ka.method
     events, source = _events(rec, args.events)
     _prepare_out(args.out)

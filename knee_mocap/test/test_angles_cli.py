@@ -11,7 +11,7 @@ import pytest
 
 from knee_mocap.recording import load_recording
 
-from conftest import PIG_WALK, STAIRS_C3D, STAIRS_CSV
+from conftest import DATA, PIG_WALK, STAIRS_C3D, STAIRS_CSV
 
 KNEE = Path(sys.executable).parent / 'knee'
 
@@ -141,3 +141,23 @@ def test_long_gap_frames_left_out(tmp_path: Path) -> None:
     assert all(v == '' for v in left[100:130])
     assert all(v != '' for v in left[:100] + left[130:])
     assert all(r['right_knee_flexion_deg'] != '' for r in rows)
+
+
+def test_functional_knee_centre_against_opensim(tmp_path: Path) -> None:
+    """``--knee-centre functional`` on the Rajagopal walk with its static trial: both knees
+    within 2 deg RMSE of OpenSim 4.6's IK knee_angle (the epicondyle midpoint gives 7.9 deg on
+    the left; knee_mocap/test/test_marker_sets.py has the cause)."""
+    raj = DATA / 'opensim-rajagopal-walk'
+    out = tmp_path / 'functional'
+    res = _knee(str(raj / 'ExpData' / 'motion_capture_walk.trc'), '--static',
+                str(raj / 'ExpData' / 'static_walk_1.trc'), '--knee-centre', 'functional',
+                '--out', str(out))
+    assert res.returncode == 0, res.stderr
+    assert 'functional flexion axis' in res.stdout
+    rows = _read(out / 'angles.csv')
+    ref = _read(raj / 'reference' / 'ik_knee_angle.csv')
+    assert len(rows) == len(ref)
+    for side, col in (('left', 'knee_angle_l_deg'), ('right', 'knee_angle_r_deg')):
+        ours = np.array([float(r[f'{side}_knee_flexion_deg']) for r in rows])
+        theirs = np.array([float(r[col]) for r in ref])
+        assert np.sqrt(np.mean((ours - theirs) ** 2)) < 2.0
