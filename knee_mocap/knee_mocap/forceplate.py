@@ -232,6 +232,9 @@ class GroundReactions:
     message: str | None = None
     method: str | None = None  # set by to_point_rate
     cutoff_hz: float | None = None
+    #: time of the first sample on the file's clock (s): C3D (first frame - 1) / point rate,
+    #: Nexus CSV the same from its Frame column, OpenSim the first ``time``
+    start_time_s: float = 0.0
 
     @property
     def empty(self) -> bool:
@@ -659,7 +662,8 @@ def load_c3d_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N,
         pass
     integer = scale_word > 0
     gr = GroundReactions(path=path, source='c3d', rate_hz=analog_rate, point_rate_hz=point_rate,
-                         plates=[], first_frame=first_frame, threshold_n=threshold_n)
+                         plates=[], first_frame=first_frame, threshold_n=threshold_n,
+                         start_time_s=(first_frame - 1) / point_rate)
     for i, pp in enumerate(plates_p):
         number = i + 1
         length, mscale = _c3d_units(path, params, pp['channels'], pp['type'])
@@ -799,6 +803,45 @@ def load_ground_reactions(source: str | Path | Recording,
                            threshold_n=threshold_n, message=f'no force plates in {path}')
 
 
+#: the fields that give a force source's rate and start, for the messages of check_time_base
+_TIME_FIELDS: dict[str, tuple[str, str]] = {
+    'c3d': ('ANALOG:RATE', 'first frame'), 'nexus_csv': ('Devices rate', 'Frame'),
+    'opensim_mot': ('time', 'time')}
+
+
+def check_time_base(rec: Recording, grf: GroundReactions) -> None:
+    """Forces from another file than the markers: the two must share one clock and one lab.
+
+    The force rate must be an integer multiple of the marker rate, the first force sample must
+    be at the first marker frame's time (within half a force sample; both on the files' own
+    clocks, :attr:`Recording.start_time_s` and :attr:`GroundReactions.start_time_s`) and both
+    must have the same vertical axis; otherwise a :class:`FormatError` naming the force file and
+    its field (one line).  A force file shorter than the markers is not refused: the frames it
+    does not cover are reported as without valid force data.
+    """
+    if grf.empty:
+        return
+    rate_field, start_field = _TIME_FIELDS.get(grf.source, ('rate', 'start'))
+    ratio = grf.rate_hz / rec.rate_hz
+    if not (np.isfinite(ratio) and round(ratio) >= 1 and
+            abs(ratio - round(ratio)) <= 1e-6 * ratio):
+        raise FormatError(grf.path, f'force rate {grf.rate_hz:.6g} Hz is not an integer multiple'
+                          f' of the {rec.rate_hz:g} Hz marker rate of {rec.path.name}',
+                          field=rate_field)
+    if grf.point_rate_hz is not None and abs(grf.point_rate_hz - rec.rate_hz) > 1e-6 * rec.rate_hz:
+        raise FormatError(grf.path, f'frame rate {grf.point_rate_hz:g} Hz differs from the'
+                          f' {rec.rate_hz:g} Hz of {rec.path.name}', field=rate_field)
+    lag = grf.start_time_s - rec.start_time_s
+    if abs(lag) > 0.5 / grf.rate_hz:
+        raise FormatError(grf.path, f'forces start at {grf.start_time_s:.6g} s, the markers of'
+                          f' {rec.path.name} at {rec.start_time_s:.6g} s: the two files must'
+                          ' start together', field=start_field)
+    if grf.up_axis != rec.up_axis:
+        raise FormatError(grf.path, f'{"xyz"[grf.up_axis]} is up, in the markers of'
+                          f' {rec.path.name} {"xyz"[rec.up_axis]}: both files must be in one'
+                          ' lab frame', field='up axis')
+
+
 # ----------------------------------------------------------------------------- Nexus CSV
 def nexus_plates(rec: Recording, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N
                  ) -> GroundReactions:
@@ -822,7 +865,7 @@ def nexus_plates(rec: Recording, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N
     up[rec.up_axis] = 1.0
     gr = GroundReactions(path=path, source='nexus_csv', rate_hz=rate, point_rate_hz=rec.rate_hz,
                          plates=[], up_axis=rec.up_axis, first_frame=rec.first_frame,
-                         threshold_n=threshold_n)
+                         threshold_n=threshold_n, start_time_s=rec.start_time_s)
     gr.notes.append('Nexus CSV: the moment reference point is not in the file, so the free'
                     ' moment is not computed (NaN)')
     for number, name in enumerate(names, start=1):
@@ -931,7 +974,7 @@ def load_mot_plates(path: Path, threshold_n: float = DEFAULT_LOAD_THRESHOLD_N
         raise RecordingError(path, 'time steps are not uniform', field='time')
     up = np.array([0.0, 1.0, 0.0])
     gr = GroundReactions(path=path, source='opensim_mot', rate_hz=rate, point_rate_hz=None,
-                         plates=[], up_axis=1, threshold_n=threshold_n)
+                         plates=[], up_axis=1, threshold_n=threshold_n, start_time_s=float(t[0]))
     gr.notes.append(f'OpenSim loads start at t = {t[0]:g} s; y is up')
     for number, (key, side, cols) in enumerate(groups, start=1):
         f = data[:, [cols['vx'], cols['vy'], cols['vz']]]

@@ -42,7 +42,9 @@ from knee_mocap.filters import derivative, lowpass
 from knee_mocap.pig import Frames, LowerLimb
 
 if TYPE_CHECKING:
-    from knee_mocap.forceplate import FootLoads
+    from pathlib import Path
+
+    from knee_mocap.forceplate import FootLoads, GroundReactions
     from knee_mocap.recording import Recording
     from knee_mocap.subject import SubjectMeasurements
 
@@ -282,26 +284,39 @@ class RecordingKinetics:
 def compute_kinetics(rec: Recording, subject: SubjectMeasurements | None = None,
                      sides: tuple[str, ...] | None = None,
                      point_rate_method: str = PIG_POINT_RATE_METHOD,
-                     cutoff_hz: float | None = None, threshold_n: float | None = None
-                     ) -> RecordingKinetics:
+                     cutoff_hz: float | None = None, threshold_n: float | None = None,
+                     forces: str | Path | GroundReactions | None = None) -> RecordingKinetics:
     """Ground reactions per foot and ankle/knee/hip loads for a Plug-in Gait recording.
 
     ``subject``: the measurements (default: the C3D's PROCESSING values); the body mass is
     required.  ``cutoff_hz``: one zero-phase low-pass for markers and forces (default none, as
-    Plug-in Gait on trajectories Nexus has already filtered).  Raises
-    :class:`knee_mocap.errors.SubjectError` / ``MarkerError`` (one line, naming what is missing)
-    and :class:`NoForcePlatesError` when the file has no force plates.
+    Plug-in Gait on trajectories Nexus has already filtered).  ``forces``: the ground reactions
+    from another file than the markers (an OpenSim external-loads ``.mot``, a Nexus CSV with a
+    Devices section, a C3D; or its :func:`knee_mocap.forceplate.load_ground_reactions`), on the
+    markers' clock and in their lab frame (:func:`knee_mocap.forceplate.check_time_base`);
+    default: the plates of ``rec``'s own file.  Raises :class:`knee_mocap.errors.SubjectError`
+    / ``MarkerError`` (one line, naming what is missing), ``FormatError`` when the force file's
+    time base or frame differ from the markers', and :class:`NoForcePlatesError` when there
+    are no force plates.
     """
     from knee_mocap.angles import lab_axes, resolve_subject, sagittal_forward
     from knee_mocap.errors import MarkerError, SubjectError
-    from knee_mocap.forceplate import assign_feet, load_ground_reactions
+    from knee_mocap.forceplate import (GroundReactions, assign_feet, check_time_base,
+                                       load_ground_reactions)
     from knee_mocap.pig import reconstruct, required_markers
 
-    grf = load_ground_reactions(rec, **({} if threshold_n is None else {'threshold_n': threshold_n}))
+    thr = {} if threshold_n is None else {'threshold_n': threshold_n}
+    if isinstance(forces, GroundReactions):
+        grf = forces
+    else:
+        grf = load_ground_reactions(rec if forces is None else forces, **thr)
+    if forces is not None:
+        check_time_base(rec, grf)
     if grf.empty:
         raise NoForcePlatesError(f'{grf.message or f"no force plates in {rec.path}"}: kinetics needs'
                                  ' ground reactions (C3D FORCE_PLATFORM, a Nexus CSV Devices'
-                                 ' section or an OpenSim external-loads .mot)')
+                                 ' section, or a separate force file such as an OpenSim'
+                                 ' external-loads .mot: knee kinetics --forces)')
     subj = resolve_subject(rec, subject)
     mass = subj.body_mass_kg
     if mass is None or not (np.isfinite(mass) and mass > 0):

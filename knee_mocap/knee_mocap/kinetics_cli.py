@@ -1,5 +1,10 @@
 """``knee kinetics FILE --out DIR``: force plates + markers -> joint moments, powers, ground loads.
 
+The force plates are FILE's own (C3D ``FORCE_PLATFORM``, a Nexus CSV's Devices section), or with
+``--forces FORCES`` a separate file's (an OpenSim external-loads ``*_grf.mot``, a Nexus CSV with
+a Devices section, a C3D) for markers from a TRC, CSV or C3D; the two must share one clock and
+lab frame (:func:`knee_mocap.forceplate.check_time_base`: one line naming the file and field).
+
 Writes ``DIR/kinetics.csv`` (``time_s`` and, per side with the Plug-in Gait markers,
 ``<side>_knee_moment_nm_per_kg`` (sagittal, extensor positive, as Vicon's ``KneeMoment`` X),
 ``<side>_knee_moment_y_nm_per_kg``, ``<side>_knee_moment_z_nm_per_kg``,
@@ -35,8 +40,14 @@ NORMAL_LOADING_PEAK_PCT = (10.0, 15.0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('file', type=Path, help='recording with force plates: .c3d or Vicon Nexus'
-                        ' .csv (Devices section)')
+    parser.add_argument('file', type=Path, help='recording with the markers, and the force plates'
+                        ' unless --forces: .c3d or Vicon Nexus .csv (Devices section); with'
+                        ' --forces also .trc')
+    parser.add_argument('--forces', type=Path, default=None, metavar='FORCES',
+                        help='the ground reactions from a separate file: OpenSim external loads'
+                             ' (*_grf.mot), a Nexus .csv with a Devices section or a .c3d; same'
+                             ' clock (rate a multiple of the markers\', first sample at the first'
+                             ' frame) and lab frame as FILE')
     parser.add_argument('--out', type=Path, required=True,
                         help='output directory (created; refused if it exists and is not empty)')
     parser.add_argument('--subject', type=Path, default=None,
@@ -139,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     rec = load_recording(args.file)
     subject = load_subject(args.subject) if args.subject else None
     kin = compute_kinetics(rec, subject=subject, point_rate_method=args.point_rate,
-                           cutoff_hz=args.cutoff_hz or None, threshold_n=args.threshold_n)
+                           cutoff_hz=args.cutoff_hz or None, threshold_n=args.threshold_n,
+                           forces=args.forces)
     gait, source = _events(rec, 'auto')
     gait = [e if e.source or source not in EVENT_SOURCES else GaitEvent(e.side, e.event, e.t, source)
             for e in gait]
@@ -150,8 +162,10 @@ def run(args: argparse.Namespace) -> int:
     write_events_csv(args.out / 'events.csv', events)
     counts = plot_knee_moment(args.out / 'knee_moment_cycle.png', kin, gait,
                               f'{args.file.name}: sagittal knee moment (Plug-in Gait inverse dynamics)')
+    forces = args.forces
     print(f'{args.file.name}: {rows} frames at {rec.rate_hz:g} Hz, sides'
-          f' {", ".join(kin.joints.sides)}, body mass {kin.joints.body_mass_kg:g} kg')
+          f' {", ".join(kin.joints.sides)}, body mass {kin.joints.body_mass_kg:g} kg'
+          + (f'; ground reactions from {forces.name}' if forces is not None else ''))
     for line in summary_lines(kin.feet):
         print(f'  {line}')
     for side in kin.joints.sides:
