@@ -87,7 +87,7 @@ def test_forces_file_gives_the_c3d_knee_moment(tmp_path: Path, walk: Recording) 
         a = two.joints.moment_nm_per_kg[side]['knee'][both, 0]
         b = ref.joints.moment_nm_per_kg[side]['knee'][both, 0]
         err = a - b
-        assert np.sqrt(np.mean(err ** 2)) < KNEE_MOMENT_RMSE_NM_PER_KG, side
+        assert np.sqrt(np.mean(err ** 2)) < 0.005, side
         assert np.max(np.abs(err)) < KNEE_MOMENT_MAX_NM_PER_KG, side
         # the vertical GRF in the same frames: OpenSim's y is the C3D's z
         st = both & two.feet[side].in_stance & ref.feet[side].in_stance
@@ -158,3 +158,21 @@ def test_rajagopal_walk_grf_peaks() -> None:
         peak = np.nanmax(feet[side].force_n[:, 1]) / weight
         assert 1.0 <= peak <= 1.3, (side, peak)
         assert {e.event for e in feet[side].events} >= {'heel_strike', 'toe_off'}
+
+
+def test_nexus_csv_devices_as_the_force_file(tmp_path: Path, walk: Recording) -> None:
+    """C3D markers with the forces from a Nexus CSV export of the same trial (Devices at 1 kHz,
+    no plate outline, no free moment: the file gives no moment point): the C3D's own knee moment
+    within 0.005 N.m/kg RMSE (measured 1.4e-3 left / 3.7e-4 right)."""
+    from test_forceplate import nexus_csv_with_devices
+
+    csv = nexus_csv_with_devices(tmp_path)
+    ref = compute_kinetics(walk)
+    two = compute_kinetics(walk, forces=csv)
+    assert two.feet.path == walk.path and load_ground_reactions(csv).source == 'nexus_csv'
+    for side in ('left', 'right'):
+        both = ref.valid[side] & two.valid[side]
+        assert both.sum() >= 0.9 * ref.valid[side].sum()
+        err = (two.joints.moment_nm_per_kg[side]['knee'][both, 0]
+               - ref.joints.moment_nm_per_kg[side]['knee'][both, 0])
+        assert np.sqrt(np.mean(err ** 2)) < 0.005, side
