@@ -28,6 +28,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from knee_model import inputs
 from knee_model.dynamics import rk4_function
 
 
@@ -96,10 +97,12 @@ def compile_function(fn: ca.Function, cache_dir: Path | None = None, opt_flags: 
     cc = find_compiler()
     if cc is None:
         return CompiledFunction(fn, False, 'no C compiler found (set CC): casadi virtual machine')
-    # the key covers the function, the flags, casadi and (for -march=native) the CPU
+    # the key covers the function (its serialization: every operation and input size), the
+    # declared exogenous inputs (names and order: a changed w never reuses a library built for
+    # another), the flags, casadi and (for -march=native) the CPU
     version: str = ca.__version__  # type: ignore[attr-defined]  # set in casadi/__init__.py, not in its stubs
-    key = hashlib.sha256((fn.serialize() + ' '.join(opt_flags) + version + cpu_model()).encode()
-                         ).hexdigest()[:20]
+    key = hashlib.sha256((fn.serialize() + ' '.join(inputs.NAMES) + ' '.join(opt_flags) + version
+                          + cpu_model()).encode()).hexdigest()[:20]
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     name = fn.name()
     lib = cache / f'{name}_{key}.so'

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import matplotlib
 import numpy as np
 
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.linkage import FLEXION_RANGE_RAD, KneeLinkage, KneePose
 
@@ -118,7 +119,7 @@ def figure_kinematics(linkage: KneeLinkage) -> Any:
 
 
 def figure_statics(model: KneeDynamics) -> Any:
-    seated = np.array([math.pi / 2, 0.0, 0.0])
+    seated = inputs.thigh(math.pi / 2)
     qd = np.arange(0.0, 120.1, 2.5)
     rows = [model.outputs(model.initial_state(math.radians(a)),
                           model.input_for_static(math.radians(a), seated), seated) for a in qd]

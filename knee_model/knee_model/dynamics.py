@@ -6,14 +6,20 @@ motion come from the kinetic and potential energy by automatic differentiation:
 
     M(q) qdd = Q_frame(q, qd, w) + Q_passive(q, qd) + Q_muscle(q, qd, u)
 
-* bodies: tibia (shank) and foot (rigid to the tibia, ankle fixed) and the patella disk (with its
-  ligament rod); the cruciates, guide, quadriceps and tendon are massless.
-* ``Q_frame``: gravity and the moving femur.  The femur turns about the hip, fixed in the lab
-  (the exogenous inputs ``w`` of :mod:`knee_model.inputs`: ``thigh_angle_rad``,
+* bodies: tibia (shank) and foot (rigid to the tibia, ankle fixed; none when the foot's load is
+  given, :func:`without_foot`) and the patella disk (with its ligament rod); the cruciates, guide,
+  quadriceps and tendon are massless.
+* ``Q_frame``: gravity, the moving femur and the foot's load at the ankle.  The femur turns about the hip (the
+  exogenous inputs ``w`` of :mod:`knee_model.inputs`, read by name: ``thigh_angle_rad``,
   ``thigh_rate_rad_s``, ``thigh_acc_rad_s2``; thigh angle from the vertical, + forward, i.e. the
-  femur frame turned by it about +z); hip translation is neglected (stated assumption:
-  pelvis accelerations in walking are ~0.1-0.3 g and would add a base acceleration term).
-  ``w = 0`` is a fixed, vertical femur; the seated test is ``w = [pi/2, 0, 0]``.
+  femur frame turned by it about +z) and the hip accelerates in the lab sagittal plane
+  (``hip_acc_x_m_s2``, ``hip_acc_y_m_s2``): in the femur frame, which translates with the hip,
+  that is a uniform field added to gravity, ``g - a_hip`` (:func:`effective_gravity_sx`).  The
+  load the foot puts on the shank at the ankle centre (``ankle_force_anterior_n``,
+  ``ankle_force_proximal_n``, ``ankle_moment_nm``: the shank frame, which turns with the
+  simulated shank) acts on the shank at the model's ankle (:func:`ankle_generalised_force_sx`;
+  docs/model.md "Ground loads and hip motion").  ``w = 0`` is a fixed, vertical femur with
+  nothing at the ankle; the seated test is the thigh angle pi/2.
   With a prescribed frame angle alpha(t): M qdd = dL/dq - (d2L/dqd dq) qd - (d2L/dqd dalpha)
   alpha_dot - (d2L/dqd dalpha_dot) alpha_ddot, L = T - V.  For a fixed femur this is
   M qdd + (1/2) M'(q) qd^2 + dV/dq = Q.
@@ -83,15 +89,71 @@ class Body:
     angle: Any
 
 
+def hip_acceleration_sx(w: Any, alpha: Any) -> Any:
+    """The hip's acceleration in the femur frame (m/s^2, casadi): ``rot(-alpha) a_hip`` with
+    ``a_hip`` the exogenous inputs ``hip_acc_x_m_s2``, ``hip_acc_y_m_s2`` (lab sagittal plane,
+    :mod:`knee_model.inputs`) and ``alpha`` the thigh angle (the femur frame is the lab frame
+    turned by it about +z).  In the femur frame, which translates with the hip, it acts on every
+    body as a uniform field ``-a_hip`` added to gravity (:func:`effective_gravity_sx`)."""
+    wn = inputs.named(w)
+    return ca.mtimes(rot(-alpha), ca.vertcat(wn['hip_acc_x_m_s2'], wn['hip_acc_y_m_s2']))
+
+
+def gravity_sx(alpha: Any, gravity_m_s2: float) -> Any:
+    """Gravity in the femur frame turned by ``alpha`` (m/s^2, casadi): ``rot(-alpha) (0, -g)``."""
+    return ca.mtimes(rot(-alpha), ca.DM([0.0, -gravity_m_s2]))
+
+
+def effective_gravity_sx(w: Any, alpha: Any, gravity_m_s2: float) -> Any:
+    """Gravity less the hip's acceleration in the femur frame (m/s^2, casadi), ``rot(-alpha)
+    (g - a_hip)``: the uniform field the bodies feel in the femur frame translating with the hip
+    (:func:`gravity_sx` - :func:`hip_acceleration_sx`; at a still hip exactly the gravity)."""
+    return gravity_sx(alpha, gravity_m_s2) - hip_acceleration_sx(w, alpha)
+
+
+def ankle_load_sx(w: Any, ankle: Any, knee_centre: Any) -> tuple[Any, Any]:
+    """The foot's load on the shank at the ankle centre (casadi): the force in the femur frame
+    (N) and the moment about +z (N*m).  The inputs ``ankle_force_anterior_n``,
+    ``ankle_force_proximal_n`` are in the shank frame of inverse dynamics (Plug-in Gait's tibia
+    frame): y from the ankle centre to the knee centre (here ``knee_centre``, the condyle
+    centre), x normal to it, anterior; so the load turns with the simulated shank and keeps its
+    line of action relative to the knee centre even though the linkage's tibia rolls and slides
+    (its own axis passes up to 1.5 cm from the condyle centre)."""
+    wn = inputs.named(w)
+    e_y = _unit_sx(knee_centre - ankle)
+    e_x = ca.vertcat(e_y[1], -e_y[0])
+    force = wn['ankle_force_anterior_n'] * e_x + wn['ankle_force_proximal_n'] * e_y
+    return force, wn['ankle_moment_nm']
+
+
+def ankle_generalised_force_sx(ankle: Any, knee_centre: Any, shank_angle: Any, z: Any,
+                               w: Any) -> Any:
+    """Generalised force of the foot's load (:func:`ankle_load_sx`) on a shank whose ankle point
+    (femur frame) and angle (about +z, femur frame) depend on the coordinates ``z``: the virtual
+    work ``F . d(ankle)/dz + M d(angle)/dz`` (a column for several coordinates)."""
+    force, moment = ankle_load_sx(w, ankle, knee_centre)
+    return ca.mtimes(ca.jacobian(ankle, z).T, force) + ca.jacobian(shank_angle, z).T * moment
+
+
+def without_foot(params: KneeParams) -> KneeParams:
+    """``params`` with no foot on the shank (mass and gyration 0): the knee of a model given the
+    foot's load on the shank (:mod:`knee_model.inputs`), which already holds the foot's weight
+    and inertia, so the foot is not counted twice."""
+    return params.replace(foot_mass_kg=0.0, foot_gyration_m=0.0)
+
+
 def lagrange_terms(bodies: list[Body], z: Any, zd: Any, w: Any, hip: Any,
                    gravity_m_s2: float) -> tuple[Any, Any, Any, Any]:
     """Mass matrix, generalised forces (gravity, moving femur, velocity terms), kinetic and
     potential energy of ``bodies`` whose femur-frame COM/angle depend on ``z``; the femur turns
-    about ``hip`` (fixed in the lab, y up) by the exogenous inputs ``w`` (:mod:`knee_model.inputs`):
-    angle ``thigh_angle_rad``, rate ``thigh_rate_rad_s``, acceleration ``thigh_acc_rad_s2``.
+    about ``hip`` by the exogenous inputs ``w`` (:mod:`knee_model.inputs`): angle
+    ``thigh_angle_rad``, rate ``thigh_rate_rad_s``, acceleration ``thigh_acc_rad_s2``, and the
+    hip accelerates by ``hip_acc_x_m_s2``, ``hip_acc_y_m_s2`` (lab, y up): a uniform field with
+    gravity (:func:`effective_gravity_sx`), whose potential is ``-sum m rho . (g - a_hip)``.
     """
     wn = inputs.named(w)
     alpha, alpha_d = ca.SX.sym('alpha'), ca.SX.sym('alpha_d')
+    a_hip = hip_acceleration_sx(w, alpha)
     kinetic: Any = 0.0
     potential: Any = 0.0
     for b in bodies:
@@ -99,7 +161,8 @@ def lagrange_terms(bodies: list[Body], z: Any, zd: Any, w: Any, hip: Any,
         v_rel = ca.mtimes(ca.jacobian(b.com, z), zd) + alpha_d * ca.mtimes(_SKEW, rel)
         omega = alpha_d + ca.mtimes(ca.jacobian(b.angle, z), zd)
         kinetic = kinetic + 0.5 * b.mass_kg * ca.dot(v_rel, v_rel) + 0.5 * b.inertia_kg_m2 * omega ** 2
-        potential = potential + b.mass_kg * gravity_m_s2 * (ca.sin(alpha) * rel[0] + ca.cos(alpha) * rel[1])
+        potential = (potential + b.mass_kg * gravity_m_s2 * (ca.sin(alpha) * rel[0] + ca.cos(alpha) * rel[1])
+                     + b.mass_kg * ca.dot(rel, a_hip))
     lag = kinetic - potential
     dl_dzd = ca.gradient(lag, zd)
     mass = ca.jacobian(dl_dzd, zd)
@@ -121,8 +184,11 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
 
         M = sum m J.J + I phi'^2,   B = sum m J.(S rho) + I phi',   M' = 2 sum (m J.H + I phi' phi'')
         Q = -1/2 M' qd^2 - B alpha_dd + alpha_d^2 sum m rho.J - g sum m (sin alpha J_x + cos alpha J_y)
+            - sum m J.a_hip
 
-    (the alpha_d qd terms cancel: d/dt of B alpha_d against dT/dq).
+    (the alpha_d qd terms cancel: d/dt of B alpha_d against dT/dq); ``a_hip`` is the hip's
+    acceleration in the femur frame (:func:`hip_acceleration_sx`: with gravity, the field
+    ``g - a_hip`` of :func:`effective_gravity_sx`).
     """
     wn = inputs.named(w)
     alpha, alpha_d, alpha_dd = wn['thigh_angle_rad'], wn['thigh_rate_rad_s'], wn['thigh_acc_rad_s2']
@@ -133,7 +199,9 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
     grav: Any = 0.0
     kinetic: Any = 0.0
     potential: Any = 0.0
+    hip_field: Any = 0.0
     s_a, c_a = ca.sin(alpha), ca.cos(alpha)
+    a_hip = hip_acceleration_sx(w, alpha)
     for b in bodies:
         rel = b.com - hip
         jac = ca.jacobian(b.com, q)
@@ -147,11 +215,14 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
         dmass = dmass + 2.0 * (m * ca.dot(jac, hes) + i * dphi * ddphi)
         centrifugal = centrifugal + m * ca.dot(rel, jac)
         grav = grav + m * (s_a * jac[0] + c_a * jac[1])
+        hip_field = hip_field + m * ca.dot(jac, a_hip)
         v_rel = jac * qd + alpha_d * s_rel
         kinetic = kinetic + 0.5 * m * ca.dot(v_rel, v_rel) + 0.5 * i * (alpha_d + dphi * qd) ** 2
-        potential = potential + m * gravity_m_s2 * (s_a * rel[0] + c_a * rel[1])
+        potential = (potential + m * gravity_m_s2 * (s_a * rel[0] + c_a * rel[1])
+                     + m * ca.dot(rel, a_hip))
+    # gravity written as before the hip's field was added: a still hip gives the same numbers
     force = (-0.5 * dmass * qd ** 2 - coupling * alpha_dd + alpha_d ** 2 * centrifugal
-             - gravity_m_s2 * grav)
+             - gravity_m_s2 * grav) - hip_field
     return mass, force, kinetic, potential
 
 
@@ -242,6 +313,12 @@ class KneeDynamics:
                  pose['patella_centre'], pose['patella_angle_rad']),
         ]
 
+    def ankle_force_sx(self, q: Any, pose: dict[str, Any], w: Any) -> Any:
+        """Generalised force (N*m) of the foot's load of ``w`` on the shank: the force at the
+        ankle centre ``pose['ankle']``, the moment on the shank (angle ``-q``); 0 at ``w = 0``
+        (:func:`ankle_generalised_force_sx`)."""
+        return ankle_generalised_force_sx(pose['ankle'], pose['condyle_centre'], -q, q, w)
+
     def passive_moment_sx(self, q: Any, qd: Any) -> Any:
         """End-range moment (flexion +) and damping, N*m."""
         p = self.params
@@ -280,10 +357,19 @@ class KneeDynamics:
         hip = ca.DM(self.hip_position_m)
         bodies = self.bodies_sx(q, pose)
         mass, q_frame, kinetic, potential = lagrange_terms_1dof(bodies, q, qd, w, hip, self.gravity_m_s2)
+        q_frame = q_frame + self.ankle_force_sx(q, pose, w)
         q_pass = self.passive_moment_sx(q, qd)
         mus = self.muscle_forces_sx(q, qd, u[0], pose)
         qdd = (q_frame + q_pass + mus['moment_nm']) / mass
         self._qdd_sx = qdd
+        qdd_given = ca.SX.sym('qdd')
+        #: (x, qdd, w) -> the net knee moment (N*m, flexion +) that muscles and passive tissue
+        #: must give for the motion (q, qdot, qdd) under the frame's motion and the foot's load
+        #: of ``w``: the model's inverse dynamics, M qdd - Q_frame - Q_ankle (the generalised
+        #: force: the moment about the instantaneous centre, docs/model.md)
+        self.net_moment_function = ca.Function(
+            'net_knee_moment', [x, qdd_given, w], [mass * qdd_given - q_frame], ['x', 'qdd', 'w'],
+            ['net_knee_moment_nm'])
         self.f = ca.Function('f', [x, u, w], [ca.cse(ca.vertcat(qd, qdd))], ['x', 'u', 'w'], ['xdot'])
         self.mass_function = ca.Function('mass', [q], [mass])
         self.energy_function = ca.Function(
@@ -373,7 +459,10 @@ class KneeDynamics:
             rel = point - hip
             return acc + 2 * alpha_d * ca.mtimes(_SKEW, vel) + alpha_dd * ca.mtimes(_SKEW, rel) - alpha_d ** 2 * rel
 
-        g_f = ca.mtimes(rot(-alpha), ca.DM([0.0, -self.gravity_m_s2]))
+        # gravity less the hip's acceleration (abs_acc is relative to the hip), femur frame
+        g_f = effective_gravity_sx(w, alpha, self.gravity_m_s2)
+        f_gr, m_gr = ankle_load_sx(w, pose['ankle'], pose['condyle_centre'])
+        ankle = pose['ankle']
         f_q, f_h = mus['quadriceps_n'], mus['hamstring_n']
         # ---- patella (disk + ligament rod): quadriceps at the proximal pole, guide force G at the
         # centre (along the guide, + pushing the patella away from the condyle centre), pin P
@@ -399,10 +488,10 @@ class KneeDynamics:
         h_ins = pose['hamstring_insertion']
         e_h = _unit_sx(pose['hamstring_origin'] - h_ins)
         tau_pass = -q_pass                                           # flexion moment M acts on the tibia as -M about +z
-        applied_f = on_tibia + f_h * e_h + (m_t + m_f) * g_f + f_ext
+        applied_f = on_tibia + f_h * e_h + (m_t + m_f) * g_f + f_ext + f_gr
         applied_m = (cross2(tub - icr, on_tibia) + cross2(h_ins - icr, f_h * e_h)
                      + cross2(c_t - icr, m_t * g_f) + cross2(c_f - icr, m_f * g_f)
-                     + cross2(r_ext - icr, f_ext) + tau_pass)
+                     + cross2(r_ext - icr, f_ext) + tau_pass + cross2(ankle - icr, f_gr) + m_gr)
         inertial_m = cross2(c_t - icr, m_t * a_t) + cross2(c_f - icr, m_f * a_f) + i_tf * (alpha_dd - qdd)
         w_force = m_t * a_t + m_f * a_f - applied_f                  # femur -> tibia (cruciates + contact)
         w_moment = inertial_m - applied_m                            # about the ICR: ~0
@@ -565,8 +654,10 @@ class PassiveKnee:
         return ca.substitute(self._terms(q, qd, w)[0], ca.vertcat(qd, w), ca.DM.zeros(1 + inputs.NW))
 
     def passive_force_sx(self, q: Any, qdot: Any, w: Any) -> Any:
-        """Generalised force of gravity, femur motion, velocity terms and the passive moment (N m)."""
-        return self._terms(q, qdot, w)[1] + self.dynamics.passive_moment_sx(q, qdot)
+        """Generalised force of gravity, femur and hip motion, velocity terms, the foot's load at
+        the ankle and the passive moment (N m)."""
+        return (self._terms(q, qdot, w)[1] + self.dynamics.ankle_force_sx(q, self.linkage.pose_sx(q), w)
+                + self.dynamics.passive_moment_sx(q, qdot))
 
     def energy_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         """Kinetic + gravitational + passive elastic energy (J)."""

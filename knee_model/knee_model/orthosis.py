@@ -41,7 +41,7 @@ import numpy as np
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
 from knee_model import inputs
-from knee_model.dynamics import Body, PassiveKnee, lagrange_terms, rk4_function
+from knee_model.dynamics import Body, PassiveKnee, ankle_generalised_force_sx, lagrange_terms, rk4_function
 from knee_model.linkage import cross2, rot
 from knee_model.params import NODE_NAME, ParamSpec, default_config_yaml, read_yaml
 
@@ -620,13 +620,17 @@ class HingeKnee:
     """Reference knee: a pure rotation about the condyle centre (a hinge), shank + foot as one
     body.  Used to check the orthosis against the textbook misalignment case (ANCHORS.md: hinge
     offset e -> cuff sliding 2 e sin(theta/2)); it has no ligaments, so its ``outputs`` are empty.
+    ``ankle_distal_m``: the ankle's distance below the hinge, where the foot's load of ``w`` acts
+    (None: the load is not applied).
     """
 
     def __init__(self, shank_mass_kg: float, shank_com_distal_m: float, shank_inertia_kg_m2: float,
-                 femur_length_m: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2):
+                 femur_length_m: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2,
+                 ankle_distal_m: float | None = None):
         self.hip_position_m = (0.0, float(femur_length_m))
         self._m, self._d, self._i = float(shank_mass_kg), float(shank_com_distal_m), float(shank_inertia_kg_m2)
         self._g = float(gravity_m_s2)
+        self._ankle = None if ankle_distal_m is None else float(ankle_distal_m)
 
     def tibia_pose_sx(self, q: Any) -> tuple[Any, Any]:
         return ca.vertcat(0.0, 0.0) * q, -q
@@ -643,7 +647,10 @@ class HingeKnee:
         return ca.substitute(m, ca.vertcat(qd, w), ca.DM.zeros(1 + inputs.NW))
 
     def passive_force_sx(self, q: Any, qdot: Any, w: Any) -> Any:
-        return self._terms(q, qdot, w)[1]
+        if self._ankle is None:
+            return self._terms(q, qdot, w)[1]
+        ankle = ca.mtimes(rot(-q), ca.DM([0.0, -self._ankle]))
+        return self._terms(q, qdot, w)[1] + ankle_generalised_force_sx(ankle, ca.DM.zeros(2), -q, q, w)
 
     def energy_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         _, _, t, v = self._terms(q, qdot, w)
@@ -676,8 +683,11 @@ class OrthosisDynamics:
     * input ``u = [screw_length_setpoint_m]`` tracked by the drive's position loop inside the plant
       (motor speed and torque smoothly saturated at the motor's limits, set-point clamped to the
       stroke, elastic end stops at the stroke ends),
-    * exogenous ``w``: the signals of :mod:`knee_model.inputs` (femur turning about the hip,
-      fixed in the lab; :func:`knee_model.inputs.zeros` = fixed femur, vertical),
+    * exogenous ``w``: the signals of :mod:`knee_model.inputs` (femur turning about the hip, the
+      hip's acceleration, the foot's load at the ankle; :func:`knee_model.inputs.zeros` = fixed,
+      vertical femur, nothing at the ankle): the hip's acceleration reaches the orthosis bodies
+      through :func:`knee_model.dynamics.lagrange_terms`, the foot's load the knee through its
+      ``passive_force_sx`` and its outputs (the same code as the healthy knee),
     * ``f : casadi.Function('f', [x, u, w], [xdot])`` smooth, ``output_function`` (casadi, same
       inputs, one output per name in ``output_names``: orthosis outputs and the knee's outputs
       under the strap loads), ``constraint_outputs`` (for the MPC), ``step``, ``outputs``,

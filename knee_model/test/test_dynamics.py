@@ -7,12 +7,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics, PassiveKnee, lagrange_terms, lagrange_terms_1dof
 from knee_model.linkage import KneeLinkage
 from knee_model.params import load_knee_params
 
 G = 9.80665
-SEATED = np.array([math.pi / 2, 0.0, 0.0])
+SEATED = inputs.thigh(math.pi / 2)
 
 
 @pytest.fixture(scope='module')
@@ -62,9 +63,9 @@ def test_energy_conserved_without_damping_and_actuation(params) -> None:
     n, dt = 10000, 1e-3                                 # 10 s at 1 kHz, RK4
     traj = m.trajectory_function(n)
     x0 = np.array([math.radians(40.0), 0.0])
-    X = np.asarray(traj(x0, np.zeros((1, n)), np.zeros((3, n)), dt))
-    e = np.array([float(m.energy_function(X[:, k], np.zeros(3))) for k in range(0, n, 10)])
-    e0 = float(m.energy_function(x0, np.zeros(3)))
+    X = np.asarray(traj(x0, np.zeros((1, n)), np.zeros((inputs.NW, n)), dt))
+    e = np.array([float(m.energy_function(X[:, k], inputs.zeros())) for k in range(0, n, 10)])
+    e0 = float(m.energy_function(x0, inputs.zeros()))
     kin_peak = max(0.5 * float(m.mass_function(X[0, k])) * X[1, k] ** 2 for k in range(0, n, 10))
     assert np.max(np.abs(e - e0)) / kin_peak < 1e-6
     # it really swung: through extension into the passive stop and back, many times
@@ -101,7 +102,8 @@ def test_rotating_femur_jacobi_integral(params) -> None:
     p = params.replace(passive_damping_nm_s_rad=0.0)
     m = KneeDynamics(p, gravity_m_s2=0.0, actuated=False)
     om, n, dt = 3.0, 3000, 1e-3
-    W = np.vstack([om * dt * np.arange(n), np.full(n, om), np.zeros(n)])
+    W = inputs.matrix({'thigh_angle_rad': om * dt * np.arange(n), 'thigh_rate_rad_s': np.full(n, om),
+                       'thigh_acc_rad_s2': np.zeros(n)}).T
     x0 = np.array([math.radians(50.0), 0.0])
     X = np.hstack([x0[:, None], np.asarray(m.trajectory_function(n)(x0, np.zeros((1, n)), W, dt))])
     hip = np.array(p.hip_position_m)
@@ -124,8 +126,8 @@ def test_hamstrings_take_over_when_flexion_is_asked(model: KneeDynamics) -> None
     u = np.array([model.linkage.pose(q_target).quadriceps_length_m])
     n, dt = 3000, 1e-3
     X = np.asarray(model.trajectory_function(n)(model.initial_state(0.05), np.full((1, n), u[0]),
-                                                np.zeros((3, n)), dt))
-    out = model.outputs(X[:, -1], u, np.zeros(3))
+                                                np.zeros((inputs.NW, n)), dt))
+    out = model.outputs(X[:, -1], u, inputs.zeros())
     assert abs(out['knee_flexion_rad'] - q_target) < math.radians(1.0)
     assert abs(out['knee_flexion_rate_rad_s']) < 1e-3
     assert out['quadriceps_tension_n'] < 1.0
@@ -148,22 +150,22 @@ def test_f_is_smooth_through_the_muscle_switch(model: KneeDynamics) -> None:
     and match central differences."""
     q = 0.6
     lq = model.linkage.pose(q).quadriceps_length_m
-    x, uu, w = ca.SX.sym('x', 2), ca.SX.sym('u'), ca.SX.sym('w', 3)
+    x, uu, w = ca.SX.sym('x', 2), ca.SX.sym('u'), ca.SX.sym('w', inputs.NW)
     jac = ca.Function('j', [x, uu, w], [ca.jacobian(model.f(x, uu, w), ca.vertcat(x, uu))])
     for du in (-1e-4, 0.0, 1e-4):
         z = np.array([q, 0.0, lq + du])
-        jz = np.asarray(jac(z[:2], z[2], np.zeros(3)))
+        jz = np.asarray(jac(z[:2], z[2], inputs.zeros()))
         assert np.all(np.isfinite(jz))
         h = 1e-7
         for k in range(3):
             zp, zm = z.copy(), z.copy()
             zp[k] += h
             zm[k] -= h
-            fd = (np.asarray(model.f(zp[:2], zp[2], np.zeros(3)))
-                  - np.asarray(model.f(zm[:2], zm[2], np.zeros(3)))) / (2 * h)
+            fd = (np.asarray(model.f(zp[:2], zp[2], inputs.zeros()))
+                  - np.asarray(model.f(zm[:2], zm[2], inputs.zeros()))) / (2 * h)
             assert np.allclose(jz[:, k], fd.ravel(), rtol=1e-4, atol=1e-3)
     # both tensions are non-negative at the switch and their difference is the servo force
-    out = model.outputs(np.array([q, 0.0]), lq, np.zeros(3))
+    out = model.outputs(np.array([q, 0.0]), lq, inputs.zeros())
     assert out['quadriceps_tension_n'] > 0 and out['hamstring_tension_n'] > 0
 
 
@@ -244,7 +246,7 @@ def test_cruciate_loading_switches_where_the_shear_changes_sign(params) -> None:
 def test_passive_knee_terms_and_external_force(params) -> None:
     pk = PassiveKnee(params)
     q, qd = ca.SX.sym('q'), ca.SX.sym('qd')
-    w = ca.SX.sym('w', 3)
+    w = ca.SX.sym('w', inputs.NW)
     mass = ca.Function('m', [q], [pk.mass_sx(q)])
     assert float(mass(0.4)) == pytest.approx(float(pk.dynamics.mass_function(0.4)), rel=1e-12)
     force = ca.Function('f', [q, qd, w], [pk.passive_force_sx(q, qd, w)])
@@ -273,14 +275,14 @@ def test_input_range_and_static_inputs(model: KneeDynamics) -> None:
 def test_closed_form_lagrange_terms_equal_the_ad_form(model: KneeDynamics) -> None:
     """lagrange_terms_1dof (the EOM the model integrates) against lagrange_terms (the Lagrangian
     differentiated twice by casadi) at random states with a moving femur."""
-    q, qd, w = ca.SX.sym('q'), ca.SX.sym('qd'), ca.SX.sym('w', 3)
+    q, qd, w = ca.SX.sym('q'), ca.SX.sym('qd'), ca.SX.sym('w', inputs.NW)
     bodies = model.bodies_sx(q, model.linkage.pose_sx(q))
     hip = ca.DM(model.hip_position_m)
     ad = ca.Function('ad', [q, qd, w], list(lagrange_terms(bodies, ca.vertcat(q), ca.vertcat(qd), w, hip, G)))
     cf = ca.Function('cf', [q, qd, w], list(lagrange_terms_1dof(bodies, q, qd, w, hip, G)))
     rng = np.random.default_rng(3)
     for _ in range(100):
-        args = (rng.uniform(-0.17, 2.1), rng.uniform(-12, 12), rng.uniform([-1, -8, -80], [1.6, 8, 80]))
+        args = (rng.uniform(-0.17, 2.1), rng.uniform(-12, 12), inputs.thigh(*rng.uniform([-1, -8, -80], [1.6, 8, 80])))
         a = np.array([float(v) for v in ad(*args)])
         b = np.array([float(v) for v in cf(*args)])
         np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12)
@@ -292,11 +294,11 @@ def _swing(model: KneeDynamics, step: ca.Function, h: float, t_end: float, femur
     x = np.array([0.3, 3.0])
     # actuated: the quadriceps length set-point of 29 deg flexion (input ignored when passive)
     u = np.array([float(model.linkage.pose_function(q=0.5)['quadriceps_length_m'])])
-    w = np.array([0.4, 2.0, 0.0])
+    w = inputs.thigh(0.4, 2.0, 0.0)
     for k in range(int(round(t_end / h))):
         t = k * h
         if femur_moves:
-            w = np.array([0.4 * math.sin(6 * t), 2.4 * math.cos(6 * t), -14.4 * math.sin(6 * t)])
+            w = inputs.thigh(0.4 * math.sin(6 * t), 2.4 * math.cos(6 * t), -14.4 * math.sin(6 * t))
         x = np.asarray(step(x, u, w, h)).ravel()
     return x
 

@@ -56,11 +56,16 @@ def test_models_plant_and_stepper_take_the_declared_inputs() -> None:
         plant.set_inputs(_values())
         assert np.array_equal(plant.w, [_values()[n] for n in inputs.NAMES])
     ti = ThighInput()
-    assert tuple(ti.values) == inputs.NAMES and ti.w.shape == (inputs.NW,)
+    # the thigh stream gives the required (femur) signals; the hip and ground signals are at rest
+    assert tuple(ti.values) == tuple(s.name for s in inputs.SIGNALS if s.required)
+    assert ti.w.shape == (inputs.NW,)
 
 
 def test_missing_unknown_or_nan_inputs_are_clear_errors() -> None:
-    name = inputs.NAMES[-1]
+    name = [s.name for s in inputs.SIGNALS if s.required][-1]
+    optional = [s.name for s in inputs.SIGNALS if not s.required]
+    partial = {k: v for k, v in _values().items() if k not in optional}
+    assert not inputs.vector(partial)[[inputs.INDEX[k] for k in optional]].any()   # left out: 0
     missing = _values()
     missing.pop(name)
     with pytest.raises(inputs.InputError, match=f"plant inputs: exogenous input '{name}' missing"):
@@ -118,7 +123,9 @@ def test_recorded_inputs_of_a_side_follow_the_declaration() -> None:
 
     rec = inputs.recorded(Angles(), 'left')
     assert tuple(rec) == inputs.NAMES
-    assert np.array_equal(inputs.matrix(rec)[1], [0.2, 2.0, 4.0])
+    # no hip centre and no kinetics: the hip is still and nothing loads the foot (0), said so
+    assert np.array_equal(inputs.matrix(rec)[1], [0.2, 2.0, 4.0] + [0.0] * (inputs.NW - 3))
+    assert any('no hip centre' in n for n in rec.notes) and any('no kinetics' in n for n in rec.notes)
     with pytest.raises(inputs.InputError, match="side 'right' not in the recording"):
         inputs.recorded(Angles(), 'right')
 

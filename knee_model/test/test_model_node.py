@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 import pytest
 
 import rclpy
@@ -17,6 +16,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.model_node import KNEE_TOPIC, QUAD_CMD_TOPIC, VICON_TOPIC, make_node_class
 
@@ -108,7 +108,7 @@ def test_thigh_motion_moves_the_femur(graph) -> None:
     """Seated thigh (90 deg) from the mocap topic with the command that holds 60 deg seated."""
     model, peer, ex, received, cmd, vicon = graph
     _wait_for_match(ex, vicon)
-    seated = np.array([math.pi / 2, 0.0, 0.0])
+    seated = inputs.thigh(math.pi / 2)
     u = float(KneeDynamics(model.plant.model.params).input_for_static(math.radians(60.0), seated)[0])
     _wait_for_match(ex, cmd)
     cmd.publish(Float64(data=u))

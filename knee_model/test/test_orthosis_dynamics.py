@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 
+from knee_model import inputs
 from knee_model.orthosis import HingeKnee, OrthosisDynamics, OrthosisParams, load_orthosis_params
 
 DEG = math.pi / 180.0
 TIBIA_MASS_KG, TIBIA_LENGTH_M, FEMUR_LENGTH_M = 3.75, 0.40, 0.46          # thesis section 6.2
 SHANK_COM_DISTAL_M = 0.433 * TIBIA_LENGTH_M                                # Winter 2009
 SHANK_INERTIA_KG_M2 = TIBIA_MASS_KG * (0.302 * TIBIA_LENGTH_M) ** 2       # Winter 2009
-ZERO_W = np.zeros(3)
+ZERO_W = inputs.zeros()
 
 
 def hinge_knee(gravity: float | None = None) -> HingeKnee:
@@ -36,8 +37,8 @@ def model() -> OrthosisDynamics:
 
 def test_interface_limits_and_state(model):
     p = model.params
-    assert (model.nx, model.nu, model.nw) == (6, 1, 3)
-    assert model.f.size_in(0) == (6, 1) and model.f.size_in(1) == (1, 1) and model.f.size_in(2) == (3, 1)
+    assert (model.nx, model.nu, model.nw) == (6, 1, inputs.NW)
+    assert model.f.size_in(0) == (6, 1) and model.f.size_in(1) == (1, 1) and model.f.size_in(2) == (inputs.NW, 1)
     assert model.u_min == p.screw_stroke_min_m and model.u_max == p.screw_stroke_max_m
     # du_max from motor speed, belt ratio and lead
     du = p.motor_max_speed_rad_s / p.belt_ratio * p.screw_lead_m / (2 * math.pi)
@@ -58,7 +59,7 @@ def test_static_hold_against_potential_energy():
     (stiff straps, aligned hinge: q = theta, no sliding), also with the femur tilted."""
     m = OrthosisDynamics(None, stiff(load_orthosis_params(), 1000.0), knee=hinge_knee())
     for q, alpha in ((20 * DEG, 0.0), (60 * DEG, 0.0), (60 * DEG, 30 * DEG), (40 * DEG, -20 * DEG)):
-        w = np.array([alpha, 0.0, 0.0])
+        w = inputs.thigh(alpha)
         x, u = m.static_equilibrium(q, w)
         assert np.max(np.abs(np.array(m.f(x, u, w)).ravel())) < 1e-8
         out = m.outputs(x, u, w)
@@ -69,9 +70,9 @@ def test_static_hold_against_potential_energy():
         dv = (pot(q + h) - pot(q - h)) / (2 * h)
         assert out['hinge_torque_nm'] == pytest.approx(dv, rel=2e-3)
     # shank hanging vertically (thigh tilted forward by q): the knee's gravity moment vanishes
-    xv, uv = m.static_equilibrium(60 * DEG, np.array([60 * DEG, 0, 0]))
+    xv, uv = m.static_equilibrium(60 * DEG, inputs.thigh(60 * DEG))
     x0, u0 = m.static_equilibrium(60 * DEG, ZERO_W)
-    t_vertical = m.outputs(xv, uv, np.array([60 * DEG, 0, 0]))['hinge_torque_nm']
+    t_vertical = m.outputs(xv, uv, inputs.thigh(60 * DEG))['hinge_torque_nm']
     t_upright = m.outputs(x0, u0, ZERO_W)['hinge_torque_nm']
     # shank + shank shell hanging from the hinge: (m d)_sum g sin(q); rods and "patella" are light
     pp = m.params
@@ -168,8 +169,8 @@ def test_f_is_smooth_for_the_mpc(model):
     import casadi as ca
     x, u = model.initial_state(0.7), model.input_for_static(0.7)
     x = x + np.array([0.01, 0.5, 0.02, -0.3, 0.001, 0.01])
-    w = np.array([0.2, 1.0, -3.0])
-    xs, us, ws = ca.MX.sym('x', 6), ca.MX.sym('u', 1), ca.MX.sym('w', 3)
+    w = inputs.thigh(0.2, 1.0, -3.0)
+    xs, us, ws = ca.MX.sym('x', 6), ca.MX.sym('u', 1), ca.MX.sym('w', inputs.NW)
     jac = ca.Function('j', [xs, us, ws], [ca.jacobian(model.f(xs, us, ws), ca.vertcat(xs, us))])
     j = np.array(jac(x, u, w))
     assert np.all(np.isfinite(j))
@@ -190,7 +191,7 @@ def test_bad_step_inputs_raise_clear_errors(model):
     with pytest.raises(ValueError, match='screw_length_setpoint_m'):
         model.step(x, float('nan'), ZERO_W, 0.01)
     with pytest.raises(ValueError, match='thigh'):
-        model.step(x, 0.17, np.array([np.inf, 0, 0]), 0.01)
+        model.step(x, 0.17, np.r_[np.inf, inputs.zeros()[1:]], 0.01)
 
 
 def test_moving_femur_terms_match_the_driven_double_pendulum():
@@ -199,13 +200,13 @@ def test_moving_femur_terms_match_the_driven_double_pendulum():
     J qdd = J alpha_dd + m L d (alpha_dd cos q - alpha_d^2 sin q) + m g d sin(alpha - q)."""
     import casadi as ca
     knee = hinge_knee()
-    q, qd, w = ca.SX.sym('q'), ca.SX.sym('qd'), ca.SX.sym('w', 3)
+    q, qd, w = ca.SX.sym('q'), ca.SX.sym('qd'), ca.SX.sym('w', inputs.NW)
     fn = ca.Function('k', [q, qd, w], [knee.mass_sx(q), knee.passive_force_sx(q, qd, w)])
     m, d, L, g = TIBIA_MASS_KG, SHANK_COM_DISTAL_M, FEMUR_LENGTH_M, 9.80665
     j = SHANK_INERTIA_KG_M2 + m * d ** 2
     rng = np.random.default_rng(7)
     for qq, qqd, a, ad, add in rng.uniform([-0.2, -5, -0.6, -4, -30], [2.0, 5, 0.8, 4, 30], size=(50, 5)):
-        mass, force = (float(v) for v in fn(qq, qqd, [a, ad, add]))
+        mass, force = (float(v) for v in fn(qq, qqd, inputs.thigh(a, ad, add)))
         assert mass == pytest.approx(j, rel=1e-12)
         expected = j * add + m * L * d * (add * math.cos(qq) - ad ** 2 * math.sin(qq)) + m * g * d * math.sin(a - qq)
         assert force == pytest.approx(expected, rel=1e-10, abs=1e-10)

@@ -6,11 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from knee_model import inputs
 from knee_model.orthosis import OrthosisDynamics, load_orthosis_params
 from knee_model.params import load_knee_params
 
 DEG = math.pi / 180.0
-ZERO_W = np.zeros(3)
+ZERO_W = inputs.zeros()
 
 
 @pytest.fixture(scope='module')
@@ -40,7 +41,7 @@ def test_ligament_wrench_consistent_in_motion_with_a_moving_femur(model):
     for _ in range(20):
         x = model.initial_state(0.6) + rng.uniform([-0.4, -4, -0.4, -4, -0.01, -0.2], [0.8, 4, 0.8, 4, 0.01, 0.2])
         u = rng.uniform(model.u_min, model.u_max)
-        w = rng.uniform([-0.5, -3, -20], [0.6, 3, 20])
+        w = inputs.thigh(*rng.uniform([-0.5, -3, -20], [0.6, 3, 20]))
         out = model.outputs(x, u, w)
         assert abs(out['femur_wrench_moment_nm']) < 1e-8
         qdd = float(np.array(model.f(x, u, w))[1, 0])
@@ -82,7 +83,7 @@ def test_output_function_carries_the_knee_outputs_like_the_numeric_path(model):
     rng = np.random.default_rng(3)
     for _ in range(5):
         x = model.initial_state(0.8) + rng.uniform(-0.2, 0.2, 6) * np.array([1, 10, 1, 10, 0.05, 1])
-        u, w = rng.uniform(model.u_min, model.u_max), rng.uniform([-0.5, -3, -20], [0.6, 3, 20])
+        u, w = rng.uniform(model.u_min, model.u_max), inputs.thigh(*rng.uniform([-0.5, -3, -20], [0.6, 3, 20]))
         out = model.outputs(x, u, w)
         vals = [np.array(v).ravel() for v in model._f_tibia_load(x, [u], w)]
         force, point = equivalent_force(*vals)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from knee_model import inputs
 from knee_model.compiled import PlantStepper, find_compiler
 from knee_model.dynamics import KneeDynamics
 from knee_model.plant import KNEE_JOINTS, Plant, ThighInput, joint_rows
@@ -26,7 +27,7 @@ def test_compiled_stepper_matches_vm_and_is_cached(model: KneeDynamics, tmp_path
     assert cc.output_names == model.output_names
     x = np.array([0.4, -1.0])
     u = np.array([model.linkage.pose(0.6).quadriceps_length_m])
-    w = np.array([0.3, 1.5, -4.0])
+    w = inputs.thigh(0.3, 1.5, -4.0)
     xa, ya = vm.tick(x, u, w, 1e-3)
     xb, yb = cc.tick(x, u, w, 1e-3)
     assert np.allclose(xa, xb, rtol=1e-11, atol=1e-13) and np.allclose(ya, yb, rtol=1e-9, atol=1e-9)

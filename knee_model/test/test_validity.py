@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.constants import g
 
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.linkage import FLEXION_RANGE_RAD
 from knee_model.params import default_params
@@ -46,7 +47,7 @@ def test_a_non_finite_tick_is_rejected_and_counted() -> None:
     assert plant.valid and plant.validity.violations == 0
     x_before = plant.x.copy()
     out_before = dict(plant.outputs)
-    plant.w = np.array([math.nan, 0.0, 0.0])           # a broken femur input
+    plant.w = np.r_[math.nan, inputs.zeros()[1:]]           # a broken femur input
     out = plant.advance()
     assert np.array_equal(plant.x, x_before) and np.all(np.isfinite(plant.x))
     assert out == out_before                            # the last valid sample, not NaN
@@ -54,7 +55,7 @@ def test_a_non_finite_tick_is_rejected_and_counted() -> None:
     assert plant.validity.violations == 1
     assert plant.validity.first_time_s == pytest.approx(0.06)
     assert 'not finite' in plant.validity.first_reason
-    plant.w = np.zeros(3)
+    plant.w = inputs.zeros()
     plant.advance()
     assert plant.valid and plant.validity.violations == 1
 

@@ -9,7 +9,11 @@ thing:
   :class:`~knee_orthosis_ctrl.supervisor.Supervisor` + :class:`StateAssembler`), the class the
   controller node wraps,
 * plant: ``knee_model.plant.Plant`` (the model node's core) with the femur motion fed through its
-  ``ThighInput``, as the model node does from ``/mocap/vicon/joint_states``.
+  ``ThighInput``, as the model node does from ``/mocap/vicon/joint_states``; or, offline, with
+  the foot's load at the ankle (the ground reaction through the foot's inverse dynamics) and the
+  hip's motion as well (``stance=True``, issue 9 section 1): then the plant is given every
+  signal of the reference's frame, the signals the MPC previews (the reference decides,
+  :attr:`~knee_orthosis_ctrl.reference.RecordedReference.thigh_only`).
 
 The controller sees the plant only through the joint-state rows of the contract
 (``knee_model.plant.KNEE_JOINTS`` / ``ORTHOSIS_JOINTS``), as in the graph.  The run is
@@ -298,14 +302,16 @@ def _model_section(path: Path | None) -> bool:
 
 
 def build_model(mode: str, params_path: str | Path | None = None, subject: Any = None,
-                side: str = 'left') -> Any:
+                side: str = 'left', stance: bool = False) -> Any:
     """The model object of ``mode`` with the knee_model parameters of ``params_path`` (if it has
     a ``model_node`` section; else the knee_model defaults).
 
     With ``subject`` (a ``knee_model.subject.Subject`` or the path of a ``knee subject`` file) the
     knee is the subject's, personalised for ``side``
     (:func:`knee_model.subject.subject_knee_params`): the fields the ``model_node`` section of
-    ``params_path`` sets explicitly win over the personalised values."""
+    ``params_path`` sets explicitly win over the personalised values.  ``stance``: the model is
+    given the foot's load on the shank (:func:`build_loop`), which holds the foot's weight and
+    inertia, so its knee has no foot of its own (``knee_model.dynamics.without_foot``)."""
     from knee_model.params import load_knee_params
     path = Path(params_path) if params_path is not None else None
     model_path = path if _model_section(path) else None
@@ -315,6 +321,9 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
         from knee_model.subject import Subject, load_subject, subject_knee_params
         subj = subject if isinstance(subject, Subject) else load_subject(subject)
         knee_params = subject_knee_params(subj, side, model_path)
+    if stance:
+        from knee_model.dynamics import without_foot
+        knee_params = without_foot(knee_params)
     if mode == 'healthy':
         from knee_model.dynamics import KneeDynamics
         return KneeDynamics(knee_params)
@@ -462,10 +471,15 @@ class ClosedLoop:
         # mocap -> plant femur motion (as the model node does from /mocap/vicon/joint_states,
         # at the frame's stamp)
         i = min(int(round((t - self.time_of(0)) * self.rate_hz)), len(ref.time_s) - 1)
-        self.thigh.update(self.clock.sample_time(float(ref.time_s[i]), t),
-                          float(ref.w[i, inputs.INDEX['thigh_angle_rad']]),
-                          float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']]))
-        plant.w = np.asarray(self.thigh.w, float)
+        if ref.thigh_only:
+            self.thigh.update(self.clock.sample_time(float(ref.time_s[i]), t),
+                              float(ref.w[i, inputs.INDEX['thigh_angle_rad']]),
+                              float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']]))
+            plant.w = np.asarray(self.thigh.w, float)
+        else:
+            # the reference carries the hip's motion and the foot's load (offline only, the
+            # graph does not yet): the plant gets the frame's every signal, what the MPC previews
+            plant.set_inputs(ref.frame(i))
         if state != 'none':
             knee_js, orth_js = self.state_rows()
             if state == 'nan':
@@ -577,10 +591,15 @@ def recording_subject(subject: Any) -> dict[str, Any]:
 def build_loop(mode: str, input_path: str | Path, side: str = 'left',
                params_path: str | Path | None = None, compile: bool = True,
                t_end_s: float | None = None, subject: Any = None,
-               params: ControllerParams | None = None) -> LoopSetup:
+               params: ControllerParams | None = None, stance: bool = False) -> LoopSetup:
     """The plant, controller and loop engine of ``knee simulate`` on the recording
     ``input_path`` (see :func:`simulate`).  ``params``: controller parameters to use instead of
-    those of ``params_path`` (the model's still come from ``params_path``)."""
+    those of ``params_path`` (the model's still come from ``params_path``).  ``stance``: the
+    plant and the MPC's preview get the foot's load on the shank (the recording's ground reaction
+    through the foot's inverse dynamics, ``knee_mocap.kinetics.compute_kinetics``) and the hip's
+    motion as well as the femur's turning (:meth:`RecordedReference.from_knee_angles`), and the
+    model's knee has no foot of its own (:func:`build_model`); offline only (the graph does not
+    carry them yet), not the default."""
     from knee_mocap.angles import compute_knee_angles
     from knee_mocap.events import detect_events, full_cycles
     from knee_mocap.recording import load_recording
@@ -604,9 +623,13 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     events = list(rec.events) if rec.events else list(detect_events(rec))
     cycles = full_cycles(events, side)
     rom = RomLimits(params.rom_min_rad, params.rom_max_rad)
-    reference = RecordedReference.from_knee_angles(angles, side, rom)
+    kinetics = None
+    if stance:
+        from knee_mocap.kinetics import compute_kinetics
+        kinetics = compute_kinetics(rec, recording_subject(subj).get('subject'))
+    reference = RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
 
-    model = build_model(mode, params_path, subject=subj, side=side)
+    model = build_model(mode, params_path, subject=subj, side=side, stance=stance)
     dt = params.dt_s
     rate_hz = params.rate_hz
     q0 = float(reference.flexion_rad[0])
@@ -628,7 +651,8 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
 
 def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str = 'left',
              params_path: str | Path | None = None, compile: bool = True,
-             t_end_s: float | None = None, subject: str | Path | None = None) -> RunResult:
+             t_end_s: float | None = None, subject: str | Path | None = None,
+             stance: bool = False) -> RunResult:
     """Run the closed loop on a recording and write the run directory ``out_dir`` (new).
 
     ``compile``: the MPC's functions and the plant step in C (cached on disk; the plant step is
@@ -639,13 +663,19 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
     subject's knee for ``side`` (:func:`build_model`), and ``summary.json`` records it under
     ``subject`` (name and file; ``null`` without one).
 
+    ``stance``: the foot's load and the hip's motion in the plant and the preview
+    (:func:`build_loop`);
+    ``summary.json`` then records the signals and what the recording lacked under
+    ``exogenous_inputs``.
+
     Raises ``FileExistsError`` if ``out_dir`` exists, ``ValueError`` naming the file / field on
     bad input.
     """
     out = Path(out_dir)
     if out.exists():
         raise FileExistsError(f'{out}: output directory exists (refusing to overwrite)')
-    setup = build_loop(mode, input_path, side, params_path, compile, t_end_s, subject)
+    setup = build_loop(mode, input_path, side, params_path, compile, t_end_s, subject,
+                       stance=stance)
     setup.loop.run(setup.n_steps)
     return write_run(out, setup, Path(input_path), side,
                      None if subject is None else {'name': setup.subject.name,
@@ -656,9 +686,13 @@ def write_run(out: Path, setup: LoopSetup, input_path: Path, side: str,
               subject_info: dict[str, str] | None = None) -> RunResult:
     """Write the run directory of a loop that has been stepped (:func:`simulate`)."""
     loop = setup.loop
+    ref = loop.reference
+    # a run whose plant is given more than the femur's turning says so (the default runs'
+    # summary is the graph's, which carries the thigh only)
+    stance = None if ref.thigh_only else {'signals': list(ref.carried), 'notes': list(ref.notes)}
     return _write_run(out, loop.mode, input_path, side, setup.params, loop.rows, setup.events,
                       setup.cycles, loop.controller, loop.out_of_limits, loop.binding_counts,
-                      loop.binding_phases, subject_info, loop.plant.validity.as_dict())
+                      loop.binding_phases, subject_info, loop.plant.validity.as_dict(), stance)
 
 
 def _write_run(out: Path, mode: str, input_path: Path, side: str, params: ControllerParams,
@@ -666,7 +700,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
                controller: Controller, out_of_limits: int, binding_counts: dict[str, int],
                binding_phases: dict[str, list[float]],
                subject_info: dict[str, str] | None = None,
-               validity: dict[str, Any] | None = None) -> RunResult:
+               validity: dict[str, Any] | None = None,
+               exogenous: dict[str, Any] | None = None) -> RunResult:
     columns = list(timeseries_columns(mode))
     numeric = [c for c in columns if not COLUMNS[c].text]
     series = {c: np.array([r.get(c, math.nan) for r in rows], float) for c in numeric}
@@ -692,6 +727,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
                        'qp_solver': params.qp_solver},
         'subject': subject_info,
     })
+    if exogenous is not None:
+        summary['exogenous_inputs'] = exogenous
     out.mkdir(parents=True, exist_ok=False)
     with (out / 'timeseries.csv').open('w', newline='') as fh:
         writer = csv.DictWriter(fh, fieldnames=columns, extrasaction='ignore')

@@ -12,10 +12,15 @@ Two sources, one output type (:class:`ReferenceWindow`):
 Both apply the range-of-motion limits (:class:`RomLimits`, e.g. a clinician's 0-90 deg) to the
 flexion reference before the MPC sees it; the rate reference is zero where the limit clips.
 
-The exogenous inputs of the model, ``w`` (the signals declared in ``knee_model.inputs``: today the
-femur motion, ``thigh_angle_rad``, ``thigh_rate_rad_s``, ``thigh_acc_rad_s2``), travel with the
+The exogenous inputs of the model, ``w`` (the signals declared in ``knee_model.inputs``: the
+femur's turning, the hip's acceleration, the foot's load at the ankle), travel with the
 reference, because they come from the same recording: :attr:`ReferenceWindow.w` is the MPC's
-preview of them.  No rclpy here.
+preview of them.  Which of them a recorded reference carries is decided once, when it is built
+(:meth:`RecordedReference.from_knee_angles`: the femur's turning only by default, the signals the
+graph's model node gets; with ``stance=True`` the hip's motion and the foot's load too), and the
+closed loop feeds its plant from the same reference (:attr:`RecordedReference.thigh_only`,
+``knee_orthosis_ctrl.closed_loop.ClosedLoop``), so the plant's ``w`` and the preview never
+differ in what they hold.  No rclpy here.
 """
 from __future__ import annotations
 
@@ -86,6 +91,8 @@ class RecordedReference:
     The exogenous inputs over the samples are given by name (``knee_model.inputs.NAMES``), as
     ``signals`` (a mapping) and/or keyword arguments (``thigh_angle_rad=...``); a signal not
     given is at rest (0: a still, vertical femur); an undeclared name is an error.
+    :attr:`carried`: the names of the signals given; :attr:`thigh_only`: whether they are the
+    femur's turning alone.
     """
 
     def __init__(self, time_s: ArrayLike, flexion_rad: ArrayLike, rom: RomLimits,
@@ -94,6 +101,8 @@ class RecordedReference:
         given = dict(signals or {}, **named)
         for name in given:
             inputs.index(name)              # an undeclared signal: InputError naming it
+        #: the signals given (carried from the source; the others are 0), in the declared order
+        self.carried: tuple[str, ...] = tuple(n for n in inputs.NAMES if n in given)
         t = np.asarray(time_s, dtype=float)
         if t.ndim != 1 or len(t) < 2:
             raise ValueError('reference: time_s must be a 1-D array of at least 2 samples')
@@ -122,19 +131,47 @@ class RecordedReference:
         self.period_s = float(t[-1] - t[0] + np.median(np.diff(t)))
         #: the exogenous inputs at the samples, (n, NW), columns ``knee_model.inputs.NAMES``
         self.w = np.column_stack([column(given.get(name), name) for name in inputs.NAMES])
+        #: what the source said about the signals it could not give (from_knee_angles)
+        self.notes: tuple[str, ...] = ()
 
     @classmethod
-    def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits) -> 'RecordedReference':
+    def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits, kinetics: Any | None = None,
+                         stance: bool = False) -> 'RecordedReference':
         """From ``knee_mocap.angles.KneeAngles`` for ``side`` ('left'/'right').
 
-        ``angles`` is duck-typed (``Any``): this package does not depend on knee_mocap.
+        By default the reference carries the femur's turning only
+        (``knee_model.inputs.THIGH_SIGNALS``): what the graph's model node gets from the thigh
+        stream, so the MPC previews what the plant is given.  ``stance=True``: also the hip
+        centre's acceleration and the foot's load on the shank at the ankle (the ground reaction
+        through the foot's inverse dynamics: ``knee_model.inputs.recorded`` with ``kinetics``, a
+        ``knee_mocap.kinetics.RecordingKinetics`` of the same recording; without it the load is
+        0), for a plant fed from this reference (:attr:`thigh_only` False) whose knee has no foot
+        of its own (``knee_model.dynamics.without_foot``).
+
+        ``angles`` and ``kinetics`` are duck-typed (``Any``): this package does not depend on
+        knee_mocap.
         """
         sides = getattr(angles, 'sides', ())
         if side not in sides:
             raise ValueError(f'reference: side {side!r} not in the recording (found '
                              f'{", ".join(sides) or "none"})')
-        return cls(angles.time_s, angles.flexion_rad[side], rom,
-                   signals=inputs.recorded(angles, side), valid=getattr(angles, 'valid', None))
+        if kinetics is not None and not stance:
+            raise ValueError("reference: kinetics given without stance=True (the foot's load "
+                             'would reach neither the preview nor the plant)')
+        rec = inputs.recorded(angles, side, kinetics if stance else None, hip_motion=stance)
+        carried = inputs.NAMES if stance else inputs.THIGH_SIGNALS
+        ref = cls(angles.time_s, angles.flexion_rad[side], rom,
+                  signals={n: rec[n] for n in carried}, valid=getattr(angles, 'valid', None))
+        ref.notes = tuple(rec.notes) if stance else ()
+        return ref
+
+    @property
+    def thigh_only(self) -> bool:
+        """True when the reference carries the femur's turning alone
+        (``knee_model.inputs.THIGH_SIGNALS``): the closed loop then feeds its plant through the
+        thigh stream (``knee_model.plant.ThighInput``, as the graph's model node does); otherwise
+        it gives the plant every signal of the reference's frames."""
+        return set(self.carried) <= set(inputs.THIGH_SIGNALS)
 
     def frame(self, i: int) -> dict[str, float]:
         """The exogenous inputs of sample ``i`` by name (as the mocap node publishes a frame)."""

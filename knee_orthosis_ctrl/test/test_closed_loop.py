@@ -123,3 +123,40 @@ def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
     bad.write_text('controller_node:\n  ros__parameters:\n    horizon_steps: -3\n')
     with pytest.raises(ValueError, match='horizon_steps'):
         simulate('healthy', BUNDLED, tmp_path / 'z', params_path=bad, compile=False)
+
+
+def test_the_plant_is_given_what_the_preview_holds() -> None:
+    """The reference decides the exogenous inputs of both the plant and the MPC's preview
+    (issue 9 section 1): by default the femur's turning only, fed to the plant through the thigh
+    stream as in the graph (the hip's acceleration and the foot's load 0 in both); with
+    ``stance=True`` the plant is given the reference frame's every signal, the preview's, and
+    its knee has no foot of its own (the load holds the foot's weight and inertia)."""
+    from knee_model import inputs
+
+    from knee_orthosis_ctrl.closed_loop import build_loop
+    others = [inputs.INDEX[n] for n in inputs.HIP_SIGNALS + inputs.ANKLE_SIGNALS]
+    default = build_loop('healthy', BUNDLED, compile=False, t_end_s=0.2).loop
+    assert default.reference.thigh_only
+    assert default.reference.carried == inputs.THIGH_SIGNALS
+    assert not default.reference.w[:, others].any()
+    for k in range(5):
+        default.step(k)
+        assert not default.plant.w[others].any()
+        assert np.array_equal(default.plant.w, default.thigh.w)
+    stance = build_loop('healthy', BUNDLED, compile=False, t_end_s=1.5, stance=True).loop
+    ref = stance.reference
+    assert not ref.thigh_only and ref.carried == inputs.NAMES
+    # the recording's hip accelerates and its left foot stands on plates from 0.61 s
+    assert np.abs(ref.w[:, inputs.INDEX['hip_acc_y_m_s2']]).max() > 1.0
+    assert ref.w[:, inputs.INDEX['ankle_force_proximal_n']].max() > 500.0
+    assert default.plant.model.params.foot_mass_kg > 0.0
+    assert stance.plant.model.params.foot_mass_kg == 0.0
+    assert stance.controller.model is stance.plant.model
+    dt = stance.controller.params.dt_s
+    for k in range(0, 120, 7):
+        stance.step(k)
+        t = stance.time_of(k)
+        i = int(round((t - stance.time_of(0)) * stance.rate_hz))
+        assert np.array_equal(stance.plant.w, ref.w[i])
+        # the preview's first sample is the plant's input (the steps fall on the frames)
+        np.testing.assert_allclose(ref.window(t, 3, dt).w[0], stance.plant.w, rtol=1e-9, atol=1e-9)

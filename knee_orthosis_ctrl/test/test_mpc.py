@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.params import load_knee_params
 
@@ -48,7 +49,7 @@ def test_rti_first_move_matches_the_full_nlp_solution(knee: KneeDynamics) -> Non
             diffs.append(abs(r.u - ri.u))
             nlp.reset()
         u = r.u
-        x = knee.step(x, u, np.zeros(3), params.dt_s)
+        x = knee.step(x, u, inputs.zeros(), params.dt_s)
     assert max(diffs) < 0.02 * step, (diffs, step)
 
 
@@ -67,7 +68,7 @@ def test_tracks_a_sine_within_a_degree_and_respects_stroke_and_speed(knee: KneeD
         assert abs(r.u - u) <= knee.du_max * params.dt_s * (1 + 1e-6)
         assert np.all(np.abs(np.diff(np.r_[u, r.u_plan])) <= knee.du_max * params.dt_s * 1.0001)
         u = r.u
-        x = knee.step(x, u, np.zeros(3), params.dt_s)
+        x = knee.step(x, u, inputs.zeros(), params.dt_s)
         errors.append(x[0] - ref.flexion_rad[k + 1])
     # the sine needs at most 2.5 rad/s, well inside the quadriceps speed: tracking is tight
     assert math.degrees(np.sqrt(np.mean(np.square(errors[20:])))) < 1.0
@@ -101,7 +102,7 @@ def test_rom_limit_clips_what_the_controller_aims_for(knee: KneeDynamics) -> Non
         r = mpc.solve(x, ref.window(t[k], params.horizon_steps, params.dt_s), u_prev=u)
         assert r.ok
         u = r.u
-        x = knee.step(x, u, np.zeros(3), params.dt_s)
+        x = knee.step(x, u, inputs.zeros(), params.dt_s)
     assert math.degrees(x[0]) == pytest.approx(60.0, abs=0.5)
 
 

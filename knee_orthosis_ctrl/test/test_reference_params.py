@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from knee_model import inputs
 
 from knee_orthosis_ctrl.params import (PARAMETER_SPECS, ControllerParams, default_params_path,
                                        load_controller_params)
@@ -67,7 +68,7 @@ def test_live_reference_holds_last_and_rejects_reordered_and_nan() -> None:
     win = live.window(1.03, 4, 0.01)
     assert np.all(win.flexion_rad == ROM.max_rad) and np.all(win.flexion_rate_rad_s == 0.0)
     # thigh acceleration from successive rates: (1.2 - 1.2) / 0.02 = 0
-    assert np.allclose(win.w, [0.12, 1.2, 0.0])
+    assert np.allclose(win.w, inputs.thigh(0.12, 1.2, 0.0))
     assert (live.accepted, live.rejected_reordered, live.rejected_non_finite) == (3, 2, 2)
 
 

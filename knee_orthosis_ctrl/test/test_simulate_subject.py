@@ -13,6 +13,7 @@ import casadi as ca
 import pytest
 import yaml
 from knee_bringup.cli import main
+from knee_model import inputs
 
 from knee_model.params import (WINTER_FOOT_MASS_PER_BODY_MASS, WINTER_SHANK_LENGTH_PER_HEIGHT,
                                WINTER_SHANK_MASS_PER_BODY_MASS, default_params)
@@ -49,7 +50,7 @@ def _inertia_and_gravity(knee, q: float) -> tuple[float, float]:
     """Generalised inertia (kg m^2) and static generalised force (N m) of the passive knee at
     flexion ``q`` with the femur still and vertical."""
     qs = ca.SX.sym('q')
-    f = ca.Function('f', [qs], [knee.mass_sx(qs), knee.passive_force_sx(qs, 0.0, ca.DM.zeros(3))])
+    f = ca.Function('f', [qs], [knee.mass_sx(qs), knee.passive_force_sx(qs, 0.0, ca.DM(inputs.zeros()))])
     m, g = f(q)
     return float(m), float(g)
 
