@@ -8,14 +8,17 @@ Each subcommand lives in the package that owns its work, as a module exposing
 
 so this module only dispatches.  Bad input raises ``ValueError`` or ``OSError`` (or a subclass)
 with a message naming the file, field or frame; it is printed as one line and the command exits
-with status 2 (``--debug`` shows the traceback instead).
+with status 2 (``--debug`` shows the traceback instead).  Ctrl-C or SIGTERM at any moment, the
+subcommand's imports included, is one line ``knee NAME: interrupted`` and status 130 / 143.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
+from types import FrameType
 
 #: subcommand -> module implementing it (imported only when the subcommand runs).
 SUBCOMMANDS: dict[str, str] = {
@@ -46,6 +49,17 @@ SUMMARIES: dict[str, str] = {
 }
 
 
+class _StopSignal:
+    """SIGTERM handler: interrupts like Ctrl-C (exit status 128 + the signal)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='knee',
@@ -71,16 +85,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     name = argv[0]
-    module = importlib.import_module(SUBCOMMANDS[name])
-    sub = argparse.ArgumentParser(prog=f'knee {name}', description=module.HELP)
-    module.add_arguments(sub)
-    args = sub.parse_args(argv[1:])
-    args.debug = debug
+    stop = _StopSignal()
     try:
+        # SIGTERM as Ctrl-C from the first moment (the subcommand's import included); a
+        # subcommand that handles the signals itself (knee launch, replay) installs its own
+        if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, stop)
+        module = importlib.import_module(SUBCOMMANDS[name])
+        sub = argparse.ArgumentParser(prog=f'knee {name}', description=module.HELP)
+        module.add_arguments(sub)
+        args = sub.parse_args(argv[1:])
+        args.debug = debug
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         print(f'knee {name}: interrupted', file=sys.stderr)
-        return 130
+        return 128 + (stop.signum or signal.SIGINT)
     except (ValueError, OSError, KeyError) as exc:
         if debug:
             raise

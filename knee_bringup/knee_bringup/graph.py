@@ -4,8 +4,10 @@ Both ways of starting the graph are derived from this module:
 
 * ``knee launch`` (:mod:`knee_bringup.launcher`) starts each node as its own process with
   :func:`node_command`: the node's ``console_scripts`` entry point (from the package's setup.py,
-  looked up in the installed distribution's metadata) run by the current interpreter,
-  ``sys.executable -c 'from <module> import <func>; sys.exit(<func>())' --ros-args ...``.  On this
+  looked up in the installed distribution's metadata) run by the current interpreter through
+  :func:`knee_bringup.node_process.run` (a stop signal during start-up is no traceback),
+  ``sys.executable -c 'from knee_bringup.node_process import run; sys.exit(run(<module>,
+  <func>))' --ros-args ...``.  On this
   machine that is the repository's ``.venv`` with the packages installed editable, so no colcon
   build is needed; the same entry points are what colcon installs to ``install/<pkg>/lib/<pkg>/``.
 * ``knee_bringup/launch/knee.launch.py`` (for a full ROS 2 install, ``ros2 launch knee_bringup
@@ -115,6 +117,9 @@ class NodeSpec:
     #: a line the node logs once it is ready to work, when that is later than its endpoints
     #: (the controller builds its MPC in the background); None: the endpoints suffice.
     ready_log: str | None = None
+    #: a line the node logs when it cannot work but keeps running (the controller without its
+    #: MPC): the launcher stops the run at once, as if the node had died; None: no such line.
+    fail_log: str | None = None
     #: the (bool) launch argument that switches an optional node on; None: always started.
     condition: str | None = None
 
@@ -178,6 +183,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             # knee_orthosis_ctrl/controller_node.py logs this once the MPC is built; before it,
             # the controller drops the measurements it gets
             ready_log='MPC ready',
+            fail_log='controller not built',
             publishes=(command, '/knee/reference', STATUS_TOPIC),
             subscribes=(MEASUREMENT_TOPIC[measurement],) + state_topics),
         NodeSpec(
@@ -318,11 +324,24 @@ def ros_param_literal(value: ParamValue) -> str:
     return repr(value)
 
 
+#: the module every node process of ``knee launch`` runs its entry point through.
+NODE_RUNNER = 'knee_bringup.node_process'
+
+
+def runs_node_process(argv: Sequence[str]) -> bool:
+    """Whether ``argv`` (from :func:`node_command`) starts its node through :data:`NODE_RUNNER`,
+    which unblocks the stop signals the launcher holds for it during start-up."""
+    return len(argv) > 2 and argv[1] == '-c' and f'from {NODE_RUNNER} import run' in argv[2]
+
+
 def node_command(spec: NodeSpec, python: str | None = None) -> list[str]:
     """The argv that starts ``spec`` (resolved, no :class:`Arg` left) as a process."""
     module, func = entry_point(spec.package, spec.executable)
+    # through knee_bringup.node_process: a stop signal at any moment, start-up included, ends the
+    # node without a traceback
     argv = [python or sys.executable, '-c',
-            f'import sys; from {module} import {func}; sys.exit({func}())',
+            f'import sys; from {NODE_RUNNER} import run; '
+            f'sys.exit(run({module!r}, {func!r}))',
             '--ros-args', '-r', f'__node:={spec.name}']
     for path in param_file_paths(spec):
         argv += ['--params-file', str(path)]

@@ -62,10 +62,12 @@ from knee_bringup.graph import (
     node_command,
     package_dir,
     resolve,
+    runs_node_process,
 )
 from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
                                     check_domain, child_environment, environment_domain,
                                     lease_free_domain, set_launcher_environment)
+from knee_bringup.preflight import check_params_file, check_run_inputs
 from knee_bringup.process_group import ProcessGroup
 from knee_bringup.recorder import DEFAULT_STORAGE_ID, STORAGE_IDS
 
@@ -175,21 +177,6 @@ class LaunchPlan:
         return self.bag if self.bag is not None else self.out_dir / 'bag'
 
 
-def check_params_file(path: Path) -> None:
-    """A ``--params`` file must be YAML of ``node_name: ros__parameters: {...}`` sections."""
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except FileNotFoundError:
-        raise FileNotFoundError(f'{path}: parameter file does not exist') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML ({str(exc).splitlines()[0]})') from None
-    if not isinstance(data, dict) or not data:
-        raise ValueError(f'{path}: expected node_name: ros__parameters: sections')
-    for node, section in data.items():
-        if not isinstance(section, dict) or 'ros__parameters' not in section:
-            raise ValueError(f"{path}: section '{node}' has no ros__parameters")
-
-
 def make_plan(args: argparse.Namespace) -> LaunchPlan:
     """Check the options (files exist, output new) and resolve the graph."""
     input_path = (args.input or bundled_input()).expanduser().absolute()
@@ -199,8 +186,6 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
         check_params_file(args.params)
     subject = getattr(args, 'subject', None)
     if subject is not None:
-        from knee_model.subject import load_subject
-        load_subject(subject)                      # a bad file stops here, before any process
         subject = subject.expanduser().absolute()
     if args.out is None:
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')
@@ -236,6 +221,9 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
         raise ValueError(f'--repeat {repeat}: must be >= 1')
     if args.fast_rate_hz < 0:
         raise ValueError(f'--fast-rate-hz {args.fast_rate_hz:g}: must be >= 0')
+    # every value and the recording, as knee simulate checks them: a bad one stops here, in one
+    # line naming the user's file and field, before any process starts
+    check_run_inputs(args.mode, input_path, args.side, args.params, subject)
     # the controller previews the replayed recording (as knee simulate) when it follows Vicon
     reference_file = str(input_path) if args.measurement == 'vicon' else ''
     values = {'input': str(input_path), 'fast': not args.realtime,
@@ -381,7 +369,7 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
                            {t: CONTRACT_TOPICS[t] for t in monitored_topics(plan.measurement)},
                            domain_id=None if network is None else network.domain_id)
     own = [s.name for s in plan.specs] + ['knee_launch_monitor']
-    guard = _StrangerGuard(monitor, own, tuple(CONTRACT_TOPICS))
+    guard = _StrangerGuard(monitor, own, tuple(CONTRACT_TOPICS), group, plan.specs)
     codes: dict[str, int] = {}
     lockstep = any(s.key == 'mocap' and s.parameters.get('lockstep') is True for s in plan.specs)
     try:
@@ -391,7 +379,8 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
         first = [s for s in plan.specs if s.key != 'mocap']
         for spec in first:
             group.start(spec.key, argvs[spec.key], env=env, cwd=plan.out_dir,
-                        watch=[spec.ready_log] if spec.ready_log else [])
+                        watch=[t for t in (spec.ready_log, spec.fail_log) if t],
+                        hold_stop_signals=runs_node_process(argvs[spec.key]))
 
         def not_ready() -> list[str]:
             return monitor.missing(first) + [
@@ -399,7 +388,7 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
                 if s.ready_log and not group.children[s.key].has_said(s.ready_log)]
 
         status = _wait(group, stop, lambda: not not_ready(), ready_timeout_s, 'nodes up', guard)
-        if status == 1 and not group.unexpected_exits():
+        if status == 1 and not group.unexpected_exits() and not guard.failed():
             group.log('[launch] not ready: ' + '; '.join(not_ready()))
         if status == 0:
             settled = time.monotonic() + settle_s
@@ -408,7 +397,7 @@ def run_graph(plan: LaunchPlan, argvs: dict[str, list[str]], ready_timeout_s: fl
             group.log('[launch] ' + ', '.join(s.key for s in first)
                       + ' are up; starting the replay (mocap)')
             group.start('mocap', argvs['mocap'], env=env, cwd=plan.out_dir,
-                        watch=[END_OF_RECORDING])
+                        watch=[END_OF_RECORDING], hold_stop_signals=runs_node_process(argvs['mocap']))
             status = _wait(group, stop, lambda: monitor.messages > 0 or _finished(
                 group, monitor, idle_timeout_s, lockstep), ready_timeout_s,
                 'the first measured message', guard)
@@ -444,12 +433,24 @@ def _finished(group: ProcessGroup, monitor: object, idle_timeout_s: float,
 
 class _StrangerGuard:
     """Looks for publishers on the run's topics that are not the run's own nodes, every
-    :data:`FOREIGN_CHECK_PERIOD_S`; :attr:`error` holds the first one found."""
+    :data:`FOREIGN_CHECK_PERIOD_S`; :attr:`error` holds the first one found.  Also knows the
+    nodes that said they cannot work (:attr:`knee_bringup.graph.NodeSpec.fail_log`)."""
 
-    def __init__(self, monitor: object, own: Sequence[str], topics: Sequence[str]) -> None:
+    def __init__(self, monitor: object, own: Sequence[str], topics: Sequence[str],
+                 group: ProcessGroup | None = None, specs: Sequence[NodeSpec] = ()) -> None:
         self.monitor, self.own, self.topics = monitor, list(own), list(topics)
+        self.group, self.specs = group, tuple(specs)
         self.error = ''
         self._next = 0.0
+
+    def failed(self) -> str:
+        """The key of a started node that has logged its ``fail_log`` line ('' if none)."""
+        children = self.group.children if self.group is not None else {}
+        for spec in self.specs:
+            child = children.get(spec.key)
+            if spec.fail_log and child is not None and child.has_said(spec.fail_log):
+                return spec.key
+        return ''
 
     def __call__(self) -> str:
         now = time.monotonic()
@@ -477,6 +478,10 @@ def _wait(group: ProcessGroup, stop: _Stop, done: object, timeout_s: float | Non
             return 128 + stop.signal
         if done():  # type: ignore[operator]
             return 0
+        failed = guard.failed() if guard is not None else ''
+        if failed:
+            group.log(f'[launch] {failed} cannot work (its error above): shutting the graph down')
+            return 1
         dead = [c for c in group.unexpected_exits()
                 if not (c.name == 'mocap' and c.returncode == 0)]
         if dead:

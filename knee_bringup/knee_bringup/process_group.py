@@ -34,6 +34,17 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         pass
 
 
+#: the signals a child started with ``hold_stop_signals`` gets blocked (pending) until it unblocks
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _die_with_parent_holding_stops() -> None:  # pragma: no cover - child between fork and exec
+    _die_with_parent()
+    # inherited through exec: a stop that comes while the interpreter starts stays pending
+    # until the child's handlers are in place (knee_bringup.node_process unblocks it)
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+
+
 @dataclass
 class Child:
     """One supervised process."""
@@ -75,8 +86,13 @@ class ProcessGroup:
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
-              cwd: str | os.PathLike[str] | None = None, watch: Sequence[str] = ()) -> Child:
-        """Start ``argv`` as child ``name`` (unique); ``watch``: output substrings to look for."""
+              cwd: str | os.PathLike[str] | None = None, watch: Sequence[str] = (),
+              hold_stop_signals: bool = False) -> Child:
+        """Start ``argv`` as child ``name`` (unique); ``watch``: output substrings to look for.
+
+        ``hold_stop_signals``: the child starts with SIGINT and SIGTERM blocked, so that a stop
+        during its interpreter's start-up waits until it unblocks them, with its handlers in place
+        (only for programs that do, :mod:`knee_bringup.node_process`)."""
         if name in self.children:
             raise ValueError(f'process {name!r} started twice')
         full_env = dict(os.environ if env is None else env)
@@ -86,7 +102,9 @@ class ProcessGroup:
             popen = subprocess.Popen(
                 list(argv), env=full_env, cwd=cwd, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)
+                preexec_fn=(None if not sys.platform.startswith('linux') else
+                            _die_with_parent_holding_stops if hold_stop_signals else
+                            _die_with_parent))
         except OSError as exc:
             raise OSError(f'{name}: cannot start {argv[0]}: {exc.strerror}') from None
         child = Child(name, list(argv), popen, threading.Thread(),

@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import (
@@ -68,32 +69,38 @@ def _message_class(msgtype: str) -> type:
 MAX_EARLY = 10000
 
 
+def declare_parameters(node: Any) -> None:
+    """Declare the recorder's parameters on ``node`` (knee launch checks a ``--params`` file's
+    names against these, :mod:`knee_bringup.preflight`)."""
+    node.declare_parameter('bag_path', '', ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, read_only=True,
+        description='output bag directory (must not exist); empty: knee_bag_<UTC time>'))
+    node.declare_parameter('storage_id', DEFAULT_STORAGE_ID, ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, read_only=True,
+        description=f"rosbag2 storage plugin: {' | '.join(STORAGE_IDS)}"))
+    node.declare_parameter('topics', [''], ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+        description='topics to record; empty: every contract topic'))
+    node.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE, read_only=True,
+        description='period of making the bag durable (wall clock), s',
+        floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
+    node.declare_parameter('timestamps', 'header', ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, read_only=True,
+        description=f"bag time of a message: {' | '.join(TIMESTAMP_MODES)} (header: its own "
+                    'stamp when it has one, receive: the arrival time on the node clock)'))
+    node.declare_parameter('queue_depth', 1000, ParameterDescriptor(
+        type=ParameterType.PARAMETER_INTEGER, read_only=True,
+        description='subscription queue depth (RELIABLE)',
+        integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
+
+
 class RecorderNode(Node):
     """Subscribes to the topics and hands each serialized message to a :class:`BagRecorder`."""
 
     def __init__(self) -> None:
         super().__init__('recorder_node')
-        self.declare_parameter('bag_path', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, read_only=True,
-            description='output bag directory (must not exist); empty: knee_bag_<UTC time>'))
-        self.declare_parameter('storage_id', DEFAULT_STORAGE_ID, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, read_only=True,
-            description=f"rosbag2 storage plugin: {' | '.join(STORAGE_IDS)}"))
-        self.declare_parameter('topics', [''], ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description='topics to record; empty: every contract topic'))
-        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, read_only=True,
-            description='period of making the bag durable (wall clock), s',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
-        self.declare_parameter('timestamps', 'header', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, read_only=True,
-            description=f"bag time of a message: {' | '.join(TIMESTAMP_MODES)} (header: its own "
-                        'stamp when it has one, receive: the arrival time on the node clock)'))
-        self.declare_parameter('queue_depth', 1000, ParameterDescriptor(
-            type=ParameterType.PARAMETER_INTEGER, read_only=True,
-            description='subscription queue depth (RELIABLE)',
-            integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
+        declare_parameters(self)
 
         bag_path = str(self.get_parameter('bag_path').value)
         if not bag_path:

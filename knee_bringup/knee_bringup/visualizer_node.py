@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
@@ -29,29 +30,35 @@ from knee_bringup.markers import (KNEE_STATE_TOPIC, MARKER_TOPIC, ORTHOSIS_STATE
 NODE_NAME = 'visualizer_node'
 
 
+def declare_parameters(node: Any) -> None:
+    """Declare the visualizer's parameters on ``node`` (knee launch checks a ``--params``
+    file's names against these, :mod:`knee_bringup.preflight`)."""
+    ro = {'read_only': True}
+    node.declare_parameter('frame_id', 'femur', ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, description='frame of the markers (femur frame)',
+        **ro))
+    node.declare_parameter('publish_rate_hz', 30.0, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE, description='marker publishing rate, Hz',
+        floating_point_range=[FloatingPointRange(from_value=1.0, to_value=250.0)], **ro))
+    node.declare_parameter('orthosis_timeout_s', 1.0, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE,
+        description='draw the orthosis while its states are younger than this (wall), s',
+        floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)], **ro))
+    node.declare_parameter('knee_params_file', '', ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING,
+        description="knee_model parameter YAML (model_node: ros__parameters:); '' = default",
+        **ro))
+    node.declare_parameter('orthosis_params_file', '', ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING,
+        description="orthosis parameter YAML; '' = knee_model's default", **ro))
+
+
 class VisualizerNode(Node):
     """Latest knee / orthosis joint states -> :class:`Scene` -> MarkerArray."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        ro = {'read_only': True}
-        self.declare_parameter('frame_id', 'femur', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, description='frame of the markers (femur frame)',
-            **ro))
-        self.declare_parameter('publish_rate_hz', 30.0, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, description='marker publishing rate, Hz',
-            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=250.0)], **ro))
-        self.declare_parameter('orthosis_timeout_s', 1.0, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE,
-            description='draw the orthosis while its states are younger than this (wall), s',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)], **ro))
-        self.declare_parameter('knee_params_file', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING,
-            description="knee_model parameter YAML (model_node: ros__parameters:); '' = default",
-            **ro))
-        self.declare_parameter('orthosis_params_file', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING,
-            description="orthosis parameter YAML; '' = knee_model's default", **ro))
+        declare_parameters(self)
         self.frame_id = str(self.get_parameter('frame_id').value) or 'femur'
         self.orthosis_timeout_s = float(self.get_parameter('orthosis_timeout_s').value)
         self.builder = ModelSceneBuilder.from_files(

@@ -33,7 +33,10 @@ study"); the full discussion is in docs/model.md:
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import functools
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -310,12 +313,68 @@ FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(KneePara
 assert set(FIELD_NAMES) == set(PARAMETER_SPECS), 'PARAMETER_SPECS out of sync with KneeParams'
 
 
+# -- parameter names in ROS parameter files ---------------------------------------------------
+#: the section of a ROS parameter file that applies to every node.
+WILDCARD_SECTION = '/**'
+#: parameters rclpy declares on every node itself: valid in any node's section.
+ROS_NODE_PARAMETERS: tuple[str, ...] = ('use_sim_time', 'start_type_description_service')
+#: prefix of rclpy's per-topic QoS override parameters (valid in any node's section).
+ROS_QOS_OVERRIDE_PREFIX = 'qos_overrides.'
+
+
+def nearest_name(name: str, known: Iterable[str]) -> str | None:
+    """The known name closest to a misspelt ``name`` (``difflib``), or None when none is close."""
+    found = difflib.get_close_matches(str(name), sorted(known), n=1, cutoff=0.6)
+    return found[0] if found else None
+
+
+def unknown_name_message(source: str, what: str, name: object, known: Iterable[str]) -> str:
+    """One line: ``source: unknown <what> 'name' (did you mean 'nearest'?)``."""
+    near = nearest_name(str(name), known)
+    return f'{source}: unknown {what} {name!r}' + (f' (did you mean {near!r}?)' if near else '')
+
+
+def is_ros_node_parameter(name: str) -> bool:
+    """Whether ``name`` is one of the parameters every rclpy node has."""
+    return name in ROS_NODE_PARAMETERS or name.startswith(ROS_QOS_OVERRIDE_PREFIX)
+
+
+def check_parameter_names(names: Iterable[object], known: Iterable[str], source: str,
+                          error: type[ValueError] = ValueError) -> None:
+    """Raise ``error`` naming ``source``, the first unknown name of ``names`` and the nearest
+    known one; ``known`` plus the ROS node parameters (:func:`is_ros_node_parameter`) are valid."""
+    valid = set(known) | set(ROS_NODE_PARAMETERS)
+    for name in sorted(names, key=str):
+        if name not in valid and not (isinstance(name, str) and is_ros_node_parameter(name)):
+            raise error(unknown_name_message(source, 'parameter', name, valid))
+
+
+@functools.lru_cache(maxsize=1)
+def model_node_parameter_names() -> frozenset[str]:
+    """Every parameter the model node declares: the knee fields, the orthosis fields and the
+    node's own (:data:`knee_model.model_node.NODE_PARAMETERS`)."""
+    from knee_model.model_node import NODE_PARAMETERS
+    from knee_model.orthosis import ORTHOSIS_PARAMETER_SPECS
+    return frozenset(PARAMETER_SPECS) | frozenset(ORTHOSIS_PARAMETER_SPECS) | frozenset(NODE_PARAMETERS)
+
+
+def check_model_node_names(data: Any, path: Path) -> None:
+    """A parameter file's ``model_node`` section may set only model node parameters: an unknown
+    name (``screw_leed_m``) is an error naming the file, the name and the nearest valid one."""
+    node = data.get(NODE_NAME) if isinstance(data, Mapping) else None
+    params = node.get('ros__parameters') if isinstance(node, Mapping) else None
+    if isinstance(params, Mapping):
+        check_parameter_names(params, model_node_parameter_names(), f'{path}: {NODE_NAME}',
+                              KneeParamsError)
+
+
 def _section(data: Any, path: Path) -> Mapping[str, Any]:
     if not isinstance(data, Mapping):
         raise KneeParamsError(f'{path}: expected a YAML mapping at the top level')
-    node = data.get(NODE_NAME, data.get('/**'))
+    node = data.get(NODE_NAME, data.get(WILDCARD_SECTION))
     if not isinstance(node, Mapping) or not isinstance(node.get('ros__parameters'), Mapping):
         raise KneeParamsError(f"{path}: missing '{NODE_NAME}: ros__parameters:' section")
+    check_model_node_names(data, path)
     return node['ros__parameters']
 
 

@@ -26,6 +26,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from knee_model.params import WILDCARD_SECTION, check_parameter_names, unknown_name_message
+
 #: node name whose ``ros__parameters`` section holds the controller parameters.
 NODE_NAME = 'controller_node'
 #: package name (share directory lookup).
@@ -36,6 +38,15 @@ MODES = ('healthy', 'orthosis')
 SIDES = ('left', 'right')
 #: QP solvers (casadi ``conic`` plugins) the MPC accepts.
 QP_SOLVERS = ('qpoases', 'daqp', 'osqp')
+#: parameters the controller node declares besides the :class:`ControllerParams` fields
+#: (controller_node.py): valid in a ``controller_node`` section, not used offline.
+NODE_PARAMETERS: tuple[str, ...] = ('model_params_file', 'compile', 'lockstep', 'reference_file',
+                                    'reference_repeat')
+#: the nodes of the ROS graph (knee_bringup.graph; its test checks this list): the sections a
+#: ``--params`` file may have, besides ``/**``.  ``knee simulate`` runs the model and the
+#: controller and ignores the others' sections, so one file serves ``simulate`` and ``launch``.
+GRAPH_NODE_NAMES: tuple[str, ...] = ('mocap_node', 'model_node', 'controller_node',
+                                     'recorder_node', 'visualizer_node')
 
 
 @dataclass(frozen=True)
@@ -177,6 +188,21 @@ def default_params_path() -> Path:
         return source
 
 
+def controller_node_parameter_names() -> frozenset[str]:
+    """Every parameter the controller node declares (:data:`PARAMETER_SPECS`,
+    :data:`NODE_PARAMETERS`); rclpy's own (``use_sim_time``, ...) are valid as well."""
+    return frozenset(PARAMETER_SPECS) | frozenset(NODE_PARAMETERS)
+
+
+def check_sections(data: Mapping[Any, Any], path: Path) -> None:
+    """The top-level keys of a ``--params`` file must be nodes of the graph or ``/**``: an
+    unknown one (``modle_node``) is an error naming the file, the key and the nearest node."""
+    known = GRAPH_NODE_NAMES + (WILDCARD_SECTION,)
+    for key in data:
+        if str(key).lstrip('/') not in GRAPH_NODE_NAMES and key != WILDCARD_SECTION:
+            raise ValueError(unknown_name_message(str(path), 'node section', key, known))
+
+
 def _section(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text()
@@ -190,6 +216,7 @@ def _section(path: Path) -> dict[str, Any]:
         return {}
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping at top level')
+    check_sections(data, path)
     if NODE_NAME not in data:
         # a file meant for other nodes (e.g. only model_node): nothing for the controller
         return {}
@@ -259,10 +286,8 @@ def load_controller_params(path: str | Path | None = None,
     if path is not None:
         user = Path(path)
         extra = _section(user)
-        unknown = sorted(set(extra) - set(PARAMETER_SPECS))
-        if unknown:
-            raise ValueError(f'{user}: {NODE_NAME}: unknown controller parameter {unknown[0]!r}')
-        values.update(extra)
+        check_parameter_names(extra, controller_node_parameter_names(), f'{user}: {NODE_NAME}')
+        values.update({k: v for k, v in extra.items() if k in PARAMETER_SPECS})
         source = str(user)
     if overrides:
         values.update(overrides)

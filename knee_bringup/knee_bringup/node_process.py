@@ -1,0 +1,90 @@
+"""How ``knee launch`` runs a node's entry point in its process: a stop is never a traceback.
+
+The launcher stops a node with SIGINT (then SIGTERM, see :mod:`knee_bringup.process_group`) at
+any moment, also while the node is still importing rclpy and casadi or building itself, before
+its ``main`` has reached the ``try`` that turns the signal into a clean exit.  :func:`run` is the
+first thing the node process executes (:func:`knee_bringup.graph.node_command`,
+:func:`knee_bringup.graph.runs_node_process`).  Importing this module installs the handlers:
+only a node process imports it.
+
+* SIGINT and SIGTERM raise ``KeyboardInterrupt`` once (as Python does for SIGINT); rclpy, when
+  its ``init`` installs its own handlers, calls this one after shutting its context down; a
+  signal that comes before the node's import began ends the process at once;
+* once a stop signal has come, whatever the interrupted start-up raises (``KeyboardInterrupt``,
+  a ``KeyError`` or ``RCLError`` of a half-built node, a thread that loses its context) ends the
+  process quietly with status 0, as a node stopped while running does; before that, errors are
+  the node's own (its one-line messages and exit statuses are kept).
+
+Only the standard library is imported here, so that the handlers are in place at once.  The
+launcher starts the node with both signals blocked (``ProcessGroup.start(hold_stop_signals=True)``,
+inherited through ``exec``): one sent while the interpreter itself starts (``site``, the
+editable installs' path hooks) stays pending until this module has installed its handler and
+unblocks them, so it is never a traceback of the interpreter's start-up either.
+"""
+from __future__ import annotations
+
+import signal
+from types import FrameType
+
+#: the signals that stop a node.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _Stop:
+    """The stop signals received so far; once :attr:`armed` (the node runs), the first one
+    interrupts the main thread (before that, :func:`run` sees it and does not start the node)."""
+
+    def __init__(self) -> None:
+        self.signals: list[int] = []
+        self.armed = False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        first = not self.signals
+        self.signals.append(signum)
+        if first and self.armed:
+            raise KeyboardInterrupt
+
+
+#: installed as this module is imported, before anything else (the next imports included)
+_STOP = _Stop()
+for _sig in STOP_SIGNALS:
+    signal.signal(_sig, _STOP)
+# the launcher starts nodes with these blocked (process_group hold_stop_signals): one that came
+# during the interpreter's start-up is delivered now, to the handler
+signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+
+import importlib  # noqa: E402  (after the handlers: a stop during these imports is quiet too)
+import sys  # noqa: E402
+import threading  # noqa: E402
+from typing import Any  # noqa: E402
+
+
+def run(module: str, function: str) -> int:
+    """Import ``module`` and call ``function()`` (a node's ``main``); its exit status, 0 when it
+    was stopped by SIGINT or SIGTERM at any point."""
+    stop = _STOP
+    default_hook = threading.excepthook
+
+    def thread_hook(args: Any) -> None:
+        if not stop.signals:
+            default_hook(args)
+
+    threading.excepthook = thread_hook
+    try:
+        stop.armed = True
+        if stop.signals:                       # stopped before it began
+            return 0
+        code = getattr(importlib.import_module(module), function)()
+    except SystemExit as exc:
+        if stop.signals:
+            return 0
+        code = exc.code
+    except BaseException:
+        if not stop.signals:
+            raise
+        return 0
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        return 1
+    return int(code or 0)
+
