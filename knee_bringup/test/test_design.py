@@ -128,3 +128,24 @@ def test_samples_fill_the_bounds_reproducibly(tmp_path):
     for j in range(3):   # Latin hypercube: one point per tenth of every axis
         assert sorted(np.floor(lhs[:, j] * 10).astype(int).tolist()) == list(range(10))
     assert math.isclose(unit_sample(1, 2, 'grid', 0)[0, 0], 0.5)
+
+
+@pytest.mark.parametrize(('doc', 'expected'), [
+    ({**BASE, 'fixed': {'screw_leed_m': 0.005}},
+     "fixed: unknown design field 'screw_leed_m' (did you mean 'screw_lead_m'?)"),
+    ({**BASE, 'free': {'belt_raito': [1.0, 3.0]}},
+     "free: unknown design field 'belt_raito' (did you mean 'belt_ratio'?)"),
+    ({**BASE, 'constraint': {}}, "unknown field 'constraint' (did you mean 'constraints'?)"),
+    ({**BASE, 'sampling': {'sample': 4}},
+     "sampling: unknown field 'sample' (did you mean 'samples'?)"),
+    ({**BASE, 'candidates': [{'name': 'a', 'hinge_ofset_anterior_m': 0.0}]},
+     "candidates[0]: unknown design field 'hinge_ofset_anterior_m' "
+     "(did you mean 'hinge_offset_anterior_m'?)"),
+])
+def test_unknown_names_name_the_nearest_valid_one(tmp_path, doc, expected):
+    """knee fit's design file: a misspelt field is one line naming the file, the field and the
+    nearest valid name (issue 11 section 3), as knee simulate and knee launch do for --params."""
+    p = _write(tmp_path, doc)
+    with pytest.raises(DesignError) as exc:
+        load_design_space(p)
+    assert str(exc.value) == f'{p}: {expected}'

@@ -28,6 +28,7 @@ from typing import Any, Mapping
 import yaml
 
 from knee_model.orthosis import OrthosisParams, OrthosisParamsError, params_from_mapping
+from knee_model.params import unknown_name_message
 
 
 
@@ -336,9 +337,9 @@ def load_design_space(path: str | Path, catalogue: Mapping[str, Motor] | None = 
     doc = _read_yaml(p, 'design file')
     if not isinstance(doc, Mapping):
         raise DesignError(f'{src}: expected a mapping at the top level')
-    unknown = sorted(set(doc) - _TOP_FIELDS)
+    unknown = sorted(set(doc) - _TOP_FIELDS, key=str)
     if unknown:
-        raise DesignError(f'{src}: unknown field {unknown[0]!r}')
+        raise DesignError(unknown_name_message(src, 'field', unknown[0], _TOP_FIELDS))
     if catalogue is None:
         cat_path = doc.get('motor_catalogue')
         catalogue = load_motor_catalogue((p.parent / str(cat_path)) if cat_path else None)
@@ -399,9 +400,9 @@ def load_design_space(path: str | Path, catalogue: Mapping[str, Motor] | None = 
                                ('optimisation', opt, {'method', 'max_evaluations'})):
         if not isinstance(raw, Mapping):
             raise DesignError(f'{src}: field {sect!r} must be a mapping')
-        bad = sorted(set(raw) - allowed)
+        bad = sorted(set(raw) - allowed, key=str)
         if bad:
-            raise DesignError(f'{src}: unknown field {sect}.{bad[0]}')
+            raise DesignError(unknown_name_message(f'{src}: {sect}', 'field', bad[0], allowed))
     method = str(samp.get('method', 'sobol'))
     if method not in ('sobol', 'lhs', 'halton', 'grid'):
         raise DesignError(f"{src}: field 'sampling.method' must be sobol, lhs, halton or grid, got {method!r}")
@@ -458,4 +459,4 @@ def _check_field_name(name: Any, source: str) -> None:
         raise DesignError(f'{source}: field {name!r} is set by the motor choice (field motors / '
                           'candidate motor), not directly')
     if name not in DESIGN_FIELDS:
-        raise DesignError(f'{source}: unknown design field {name!r}')
+        raise DesignError(unknown_name_message(source, 'design field', name, DESIGN_FIELDS))
