@@ -21,7 +21,7 @@ from knee_mocap.kinetics_cli import main as kinetics_main
 from knee_mocap.readers.trc import write_trc
 from knee_mocap.recording import Recording, load_recording
 
-from conftest import DATA
+from conftest import DATA, PIG_WALK
 
 G = 9.80665
 RAJAGOPAL = DATA / 'opensim-rajagopal-walk' / 'ExpData'
@@ -176,3 +176,18 @@ def test_nexus_csv_devices_as_the_force_file(tmp_path: Path, walk: Recording) ->
         err = (two.joints.moment_nm_per_kg[side]['knee'][both, 0]
                - ref.joints.moment_nm_per_kg[side]['knee'][both, 0])
         assert np.sqrt(np.mean(err ** 2)) < 0.005, side
+
+
+def test_c3d_as_the_force_file(tmp_path: Path, walk: Recording) -> None:
+    """Markers from a TRC (the walk's, in its own z-up lab), forces from the C3D: the C3D's
+    knee moment to 1e-5 N.m/kg (measured 1.0e-6: the TRC's 1e-5 mm rounding)."""
+    trc = write_trc(tmp_path / 'walk.trc', {m: walk.markers[m] for m in walk.markers},
+                    walk.rate_hz, first_frame=walk.first_frame)
+    markers = load_recording(trc)
+    ref = compute_kinetics(walk)
+    two = compute_kinetics(markers, subject=resolve_subject(walk, None), forces=PIG_WALK)
+    for side in ('left', 'right'):
+        both = ref.valid[side] & two.valid[side]
+        assert both.sum() >= 0.9 * ref.valid[side].sum()
+        np.testing.assert_allclose(two.joints.moment_nm_per_kg[side]['knee'][both],
+                                   ref.joints.moment_nm_per_kg[side]['knee'][both], atol=1e-5)
