@@ -326,8 +326,11 @@ def compute_kinetics(rec: Recording, subject: SubjectMeasurements | None = None,
         sides = tuple(s for s in SIDES if all(m in rec.markers for m in
                                               required_markers(s) + (SIDE_PREFIX[s] + 'TOE',)))
         if not sides:
+            needed = required_markers('left') + ('LTOE',)
+            missing = next((m for m in needed if m not in rec.markers), needed[-1])
             raise MarkerError(rec.path, 'no side has the markers kinetics needs (Plug-in Gait'
-                              ' KNE, THI, TIB, ANK, TOE with prefix L/R)', marker='LTOE')
+                              ' LASI, RASI and THI, KNE, TIB, ANK, TOE with prefix L/R)',
+                              marker=missing)
     names = {'LASI', 'RASI'} | ({'SACR'} if 'SACR' in rec.markers else {'LPSI', 'RPSI'})
     for side in sides:
         names |= set(required_markers(side)) | {SIDE_PREFIX[side] + 'TOE'}

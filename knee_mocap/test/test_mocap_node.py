@@ -352,7 +352,7 @@ def test_markers_without_plug_in_gait_set_still_publish_vicon(tmp_path) -> None:
     imu_note, kinetics_note = s.notes
     assert imu_note.startswith('no virtual IMU stream')
     assert "marker 'LASI'" in imu_note or "marker 'RASI'" in imu_note
-    assert kinetics_note.startswith('no kinetics topics')
+    assert kinetics_note.startswith('no kinetics topics') and "marker 'LASI'" in kinetics_note
 
 
 def test_kinetics_topics_carry_the_ground_and_ankle_loads(ros, streams, tmp_path) -> None:
