@@ -4,8 +4,15 @@ Options as ``ros2 bag play`` users know them: ``--rate R`` (time scale), ``--loo
 ``--start-offset S`` (seconds into the bag), ``--topics T ...`` (only these), ``--clock [HZ]``
 (publish ``/clock`` at HZ, default 40 Hz, from the bag's time line; a ``/clock`` recorded in the
 bag is then not re-published), ``--delay S``.  Beyond ``ros2 bag play``: ``--info`` prints what
-the bag holds and whether it is complete; ``--wait-for-subscribers N`` holds the start until every
-topic has N subscribers (up to ``--wait-timeout`` s).
+the bag holds and whether it is complete.
+
+Subscribers that exist when the replay starts get every message: by default the replay first
+waits (up to ``--wait-timeout`` s, then a warning) until every subscriber the ROS graph shows on
+its topics is matched, and discovery has been quiet for :data:`DISCOVERY_QUIET_S` (a new
+participant may need that long to find the ones already there, see :func:`wait_for_subscribers`);
+``--wait-for-subscribers N`` waits for N subscribers on every topic instead (an error after
+``--wait-timeout``), ``--no-wait`` starts at once, as ``ros2 bag play`` does.  A topic whose
+messages were published while no one subscribed is a warning at the end, with the count.
 
 Messages are published serialized, exactly as recorded (header stamps unchanged), at wall times
 ``start + (t - t0) / rate``.  A bag whose recorder was killed is reported INCOMPLETE on stderr
@@ -23,16 +30,27 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from knee_bringup.bagutil import BagMessage, BagStatus, check_bag, read_messages
 
 HELP = 'publish a recorded bag (rate, loop, start offset, topics, /clock)'
 #: default /clock rate of --clock without a value (ros2 bag play's default).
 DEFAULT_CLOCK_HZ = 40.0
-#: depth of the replay publishers (RELIABLE; deep enough for a burst at a high --rate).
+#: least depth of the replay publishers (RELIABLE).  Each is as deep as its topic has messages
+#: in a pass (:func:`publisher_depth`): a RELIABLE writer overwrites the oldest message a slow
+#: subscriber has not yet acknowledged once its history is full, so a shallower one lost up to
+#: 80 of 294 /knee/joint_states at --rate 2 beside a busy subscriber.
 QUEUE_DEPTH = 100
 #: at the end, wait at most this long for the subscribers' acknowledgements, s.
 ACK_TIMEOUT_S = 5.0
+#: the default wait: discovery (subscribers seen and matched) unchanged for this long, s.  A new
+#: participant finds one already there only at that one's next announcement, every 3 s by
+#: default in Fast DDS (measured on localhost discovery: 0.2-2.6 s after rclpy.init); so the
+#: wait covers one full announcement period.
+DISCOVERY_QUIET_S = 3.5
+#: how often the wait looks at the graph, s.
+POLL_S = 0.02
 
 
 def _positive(text: str) -> float:
@@ -65,8 +83,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'(default {DEFAULT_CLOCK_HZ:g})')
     parser.add_argument('-d', '--delay', type=_non_negative, default=0.0, metavar='S',
                         help='wait S seconds (wall) after creating the publishers')
-    parser.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
-                        help='start only when every topic has N subscribers')
+    wait = parser.add_mutually_exclusive_group()
+    wait.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
+                      help='start only when every topic has N subscribers (default: when every '
+                           'subscriber the graph shows is matched)')
+    wait.add_argument('--no-wait', action='store_true',
+                      help='start at once, as ros2 bag play (subscribers still being matched '
+                           'miss the first messages)')
     parser.add_argument('--wait-timeout', type=_positive, default=10.0, metavar='S',
                         help='give up waiting for subscribers after S seconds (default 10)')
     parser.add_argument('--domain', type=int, default=None, metavar='N',
@@ -104,6 +127,39 @@ def make_plan(status: BagStatus, topics: Sequence[str] | None, start_offset_s: f
     start = status.start_ns + int(round(start_offset_s * 1e9))
     msgs = tuple(m for m in read_messages(status.path, wanted) if m.timestamp_ns >= start)
     return Plan(msgs, start, wanted)
+
+
+def wait_for_subscribers(node: Any, pubs: Sequence[Any], timeout_s: float,
+                         quiet_s: float = DISCOVERY_QUIET_S) -> list[str]:
+    """Wait until every subscriber the ROS graph shows on the topics of ``pubs`` is matched by
+    its publisher and the counts have not changed for ``quiet_s``; at most ``timeout_s``.
+
+    The topics whose subscribers were still not all matched at the time limit (empty: ready).
+    Volatile publishers send nothing to a subscriber not yet matched, so without this wait a
+    replay started beside a running subscriber loses its first messages (all of them, at a high
+    ``--rate``: a new participant may need seconds to discover the ones already there)."""
+    start = time.monotonic()
+    deadline = start + timeout_s
+    last: tuple[tuple[int, int], ...] | None = None
+    since = start
+    while True:
+        now = time.monotonic()
+        counts = tuple((node.count_subscribers(p.topic_name), p.get_subscription_count())
+                       for p in pubs)
+        if counts != last:
+            last, since = counts, now
+        short = [p.topic_name for p, (seen, matched) in zip(pubs, counts) if matched < seen]
+        if not short and now - since >= quiet_s:
+            return []
+        if now > deadline:
+            return short
+        time.sleep(POLL_S)
+
+
+def publisher_depth(plan: Plan, topic: str) -> int:
+    """History depth of the replay's publisher of ``topic``: every message of a pass (at least
+    :data:`QUEUE_DEPTH`), so that no message is overwritten before a slow subscriber has it."""
+    return max(QUEUE_DEPTH, sum(m.topic == topic for m in plan.messages))
 
 
 def _message_class(msgtype: str) -> type:
@@ -144,30 +200,22 @@ def run(args: argparse.Namespace) -> int:
     rclpy.init(args=['--ros-args'], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     node = Node('knee_replay')
     try:
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
-                         reliability=ReliabilityPolicy.RELIABLE)
-        pubs = {t: node.create_publisher(_message_class(ty), t, qos)
+        pubs = {t: node.create_publisher(
+                    _message_class(ty), t,
+                    QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=publisher_depth(plan, t),
+                               reliability=ReliabilityPolicy.RELIABLE))
                 for t, ty in plan.topics.items()}
         clock_pub = node.create_publisher(Clock, '/clock', 10) if args.clock else None
-        if args.wait_for_subscribers > 0:
-            deadline = time.monotonic() + args.wait_timeout
-            waiting = list(pubs.values()) + ([clock_pub] if clock_pub else [])
-            while any(p.get_subscription_count() < args.wait_for_subscribers for p in waiting):
-                if time.monotonic() > deadline:
-                    short = [p.topic_name for p in waiting
-                             if p.get_subscription_count() < args.wait_for_subscribers]
-                    raise TimeoutError(f'{args.bag}: no {args.wait_for_subscribers} subscriber(s) '
-                                       f'on {short[0]} after {args.wait_timeout:g} s')
-                time.sleep(0.02)
+        _wait_before_start(args, node, list(pubs.values()) + ([clock_pub] if clock_pub else []))
         if args.delay:
             time.sleep(args.delay)
         print(f'knee replay: {len(plan.messages)} messages on {len(pubs)} topics from '
               f'{args.bag} at rate {args.rate:g}' + (' (loop)' if args.loop else ''),
               file=sys.stderr, flush=True)
-        while True:
+        unheard = _play_once(plan, pubs, clock_pub, args.rate, args.clock)
+        _warn_unheard(plan, unheard)
+        while args.loop and plan.messages:
             _play_once(plan, pubs, clock_pub, args.rate, args.clock)
-            if not args.loop or not plan.messages:
-                break
         # stay until every subscriber has acknowledged: a message dropped on the way (a full
         # shared-memory queue) is resent only on the next heartbeat, and never once we are gone
         acked = Duration(seconds=ACK_TIMEOUT_S)
@@ -184,9 +232,41 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _wait_before_start(args: argparse.Namespace, node: Any, waiting: list[Any]) -> None:
+    """``--wait-for-subscribers N`` (an error after ``--wait-timeout``), else, unless
+    ``--no-wait``, :func:`wait_for_subscribers` (a warning after ``--wait-timeout``)."""
+    if args.wait_for_subscribers > 0:
+        deadline = time.monotonic() + args.wait_timeout
+        while any(p.get_subscription_count() < args.wait_for_subscribers for p in waiting):
+            if time.monotonic() > deadline:
+                short = [p.topic_name for p in waiting
+                         if p.get_subscription_count() < args.wait_for_subscribers]
+                raise TimeoutError(f'{args.bag}: no {args.wait_for_subscribers} subscriber(s) '
+                                   f'on {short[0]} after {args.wait_timeout:g} s')
+            time.sleep(POLL_S)
+    elif not args.no_wait:
+        short = wait_for_subscribers(node, waiting, args.wait_timeout)
+        if short:
+            print(f'knee replay: warning: {short[0]}: not every subscriber the graph shows was '
+                  f'matched after {args.wait_timeout:g} s; starting anyway',
+                  file=sys.stderr, flush=True)
+
+
+def _warn_unheard(plan: Plan, unheard: dict[str, int]) -> None:
+    """One warning per topic whose messages went out while it had no subscriber."""
+    sent: dict[str, int] = {}
+    for message in plan.messages:
+        sent[message.topic] = sent.get(message.topic, 0) + 1
+    for topic, count in sorted(unheard.items()):
+        print(f'knee replay: warning: {topic}: {count} of {sent[topic]} messages published '
+              'with no subscriber', file=sys.stderr, flush=True)
+
+
 def _play_once(plan: Plan, pubs: dict, clock_pub: object, rate: float,
-               clock_hz: float | None) -> None:
-    """Publish the plan's messages on schedule (and /clock at ``clock_hz``)."""
+               clock_hz: float | None) -> dict[str, int]:
+    """Publish the plan's messages on schedule (and /clock at ``clock_hz``); per topic, how many
+    went out while the topic had no subscriber."""
+    unheard: dict[str, int] = {}
     from rosgraph_msgs.msg import Clock
     t0 = plan.start_ns
     wall0 = time.monotonic()
@@ -213,6 +293,10 @@ def _play_once(plan: Plan, pubs: dict, clock_pub: object, rate: float,
                 break
             wake = due if clock_period is None else min(due, next_clock)
             time.sleep(max(0.0, wake - now))
-        pubs[message.topic].publish(message.data)
+        pub = pubs[message.topic]
+        if pub.get_subscription_count() == 0:
+            unheard[message.topic] = unheard.get(message.topic, 0) + 1
+        pub.publish(message.data)
     if clock_pub is not None:
         publish_clock(time.monotonic())
+    return unheard

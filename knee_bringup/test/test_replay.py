@@ -211,3 +211,58 @@ def test_bad_input_gives_one_line_errors(bag: Path, tmp_path: Path) -> None:
     res = subprocess.run([sys.executable, '-m', 'knee_bringup.cli', 'replay',
                           str(tmp_path / 'empty')], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and 'not a rosbag2 bag' in res.stderr
+
+
+def _write_graph_bag(path: Path, states: int = 294) -> None:
+    """A bag shaped like a launched run's: ``states`` /knee/joint_states 10 ms apart, as many
+    /mocap/vicon/joint_states, and the recorded /clock."""
+    import numpy as np
+    T = TS.types
+    rec = BagRecorder(path, {'/knee/joint_states': 'sensor_msgs/msg/JointState',
+                             '/mocap/vicon/joint_states': 'sensor_msgs/msg/JointState',
+                             '/clock': 'rosgraph_msgs/msg/Clock'}).open()
+    for i in range(states):
+        t = T0_NS + i * 10_000_000
+        stamp = T['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9)
+        for topic in ('/knee/joint_states', '/mocap/vicon/joint_states'):
+            js = T['sensor_msgs/msg/JointState'](
+                header=T['std_msgs/msg/Header'](stamp=stamp, frame_id=''),
+                name=['knee_flexion'], position=np.array([float(i)]),
+                velocity=np.array([], float), effort=np.array([], float))
+            rec.write(topic, t, _ser(js, 'sensor_msgs/msg/JointState'))
+        rec.write('/clock', t, _ser(T['rosgraph_msgs/msg/Clock'](clock=stamp),
+                                    'rosgraph_msgs/msg/Clock'))
+    rec.close()
+
+
+def test_a_subscriber_there_at_the_start_gets_every_message(listener: Listener,
+                                                            tmp_path: Path) -> None:
+    """Issue 11: a subscriber that exists when `knee replay --rate 2` starts counted 0 to 283 of
+    294 /knee/joint_states (the replay published before discovery had matched it, and its
+    publishers' history was shallower than a pass).  By default the replay now waits until
+    every subscriber the graph shows is matched; a topic published to no one is a warning."""
+    bag = tmp_path / 'graph_bag'
+    _write_graph_bag(bag)
+    for attempt in range(3):
+        listener.got = {t: [] for t in listener.got}
+        proc = _replay(tmp_path, str(bag), '--rate', '2')
+        listener.spin_while(proc)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert listener.values('/knee/joint_states') == [float(i) for i in range(294)], attempt
+        assert len(listener.values('/clock')) == 294
+        # the Vicon stream had no subscriber: said, with the count
+        assert ('knee replay: warning: /mocap/vicon/joint_states: 294 of 294 messages published '
+                'with no subscriber') in err
+        assert 'warning: /knee/joint_states' not in err and 'warning: /clock' not in err
+
+
+def test_no_wait_starts_at_once_and_says_who_heard_nothing(bag: Path, tmp_path: Path) -> None:
+    proc = _replay(tmp_path, str(bag), '--no-wait', '--topics', '/knee/joint_states')
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert f'warning: /knee/joint_states: {N} of {N} messages published with no subscriber' in err
+    res = subprocess.run([sys.executable, '-m', 'knee_bringup.cli', 'replay', str(bag),
+                          '--no-wait', '--wait-for-subscribers', '1'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and 'not allowed with argument' in res.stderr
