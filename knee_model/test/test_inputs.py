@@ -130,6 +130,52 @@ def test_recorded_inputs_of_a_side_follow_the_declaration() -> None:
         inputs.recorded(Angles(), 'right')
 
 
+def test_recorded_hip_and_foot_load_from_angles_and_kinetics() -> None:
+    """The hip centre differentiated twice (exact for a parabola), the foot's load mapped from
+    Plug-in Gait's tibia frame (x anterior, y left, z proximal) to the shank frame (anterior,
+    proximal, moment about the right: -y), 0 and not valid where the kinetics are not."""
+    n, rate = 20, 100.0
+    t = np.arange(n) / rate
+
+    class Angles:
+        sides = ('left',)
+        rate_hz = rate
+        thigh_inclination_rad = {'left': np.full(n, 0.1)}
+        thigh_rate_rad_s = {'left': np.zeros(n)}
+        thigh_acc_rad_s2 = {'left': np.zeros(n)}
+        valid_side = {'left': np.ones(n, bool)}
+        hip_sagittal_m = {'left': np.column_stack([1.2 * t + 1.5 * t ** 2, 0.9 - 2.0 * t ** 2])}
+
+    force = np.tile([30.0, 5.0, 700.0], (n, 1))       # anterior 30, left 5, proximal 700 N
+    moment = np.tile([1.0, -8.0, 2.0], (n, 1))        # about the left -8: +8 about the right
+    ok = np.ones(n, bool)
+    ok[:3] = False                                    # e.g. a stance off the plates
+    force[~ok] = np.nan
+    moment[~ok] = np.nan
+
+    class Joints:
+        sides = ('left',)
+        ankle_wrench_shank = {'left': (force, moment)}
+
+    class Kinetics:
+        joints = Joints()
+        valid = {'left': ok}
+
+    rec = inputs.recorded(Angles(), 'left', Kinetics())
+    assert np.allclose(rec['hip_acc_x_m_s2'], 3.0) and np.allclose(rec['hip_acc_y_m_s2'], -4.0)
+    assert np.all(rec['ankle_force_anterior_n'][ok] == 30.0)
+    assert np.all(rec['ankle_force_proximal_n'][ok] == 700.0)
+    assert np.all(rec['ankle_moment_nm'][ok] == 8.0)
+    for name in inputs.ANKLE_SIGNALS:
+        assert np.all(rec[name][~ok] == 0.0)          # never NaN into a model
+    assert np.array_equal(rec.valid, ok) and np.array_equal(rec.load_measured, ok)
+    assert any('unknown in 3 of 20 frames' in note for note in rec.notes)
+    # the hip fixed on request: the femur's turning alone (the default preview's signals)
+    still = inputs.recorded(Angles(), 'left', hip_motion=False)
+    assert not still['hip_acc_x_m_s2'].any() and not still['hip_acc_y_m_s2'].any()
+    assert inputs.THIGH_SIGNALS == tuple(s.name for s in inputs.SIGNALS if s.required)
+
+
 def test_model_node_input_vector_comes_from_the_declaration() -> None:
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
