@@ -627,6 +627,10 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     if stance:
         from knee_mocap.kinetics import compute_kinetics
         kinetics = compute_kinetics(rec, recording_subject(subj).get('subject'))
+        if side not in kinetics.joints.sides:
+            # the model's knee has no foot of its own with stance: the load must be there
+            raise ValueError(f'{input_path}: --stance needs the kinetics of side {side!r} '
+                             f'(computed for: {", ".join(kinetics.joints.sides) or "none"})')
     reference = RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
 
     model = build_model(mode, params_path, subject=subj, side=side, stance=stance)
