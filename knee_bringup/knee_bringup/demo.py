@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from knee_bringup import launcher, report
+from knee_bringup.metrics import KNEE_ERROR_ROWS
 
 HELP = 'run the whole ROS graph on the bundled walking recording in healthy and orthosis mode'
 
@@ -31,8 +32,7 @@ MODES = ('healthy', 'orthosis')
 #: rows of the printed summary: (summary.json key, label, format)
 SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ('cycles', 'full gait cycles', '{:d}'),
-    ('knee_rmse_deg', 'knee RMSE [deg]', '{:.2f}'),
-    ('knee_max_abs_error_deg', 'knee peak |error| [deg]', '{:.2f}'),
+    *((key, f'{label} [deg]', '{:.2f}') for label, key in KNEE_ERROR_ROWS),
     ('commands_total', 'commands', '{:d}'),
     ('commands_out_of_limits', 'commands out of limits', '{:d}'),
     ('solver_failures', 'solver failures', '{:d}'),

@@ -530,10 +530,12 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         data.update(extra)
         path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     print(f'[launch] wrote {plan.out_dir}/summary.json, timeseries.csv, events.csv', flush=True)
-    shown = ('duration_s', 'cycles', 'knee_rmse_deg', 'knee_max_abs_error_deg', 'commands_total')
+    from knee_bringup.metrics import KNEE_ERROR_ROWS
+    shown = [('duration_s', 'duration_s'), ('cycles', 'cycles')] + [
+        (label, key) for label, key in KNEE_ERROR_ROWS] + [('commands', 'commands_total')]
     print('[launch] ' + ', '.join(
-        f'{k} {summary[k]:.3f}' if isinstance(summary[k], float) else f'{k} {summary[k]}'
-        for k in shown), flush=True)
+        f'{label} {summary[key]:.3f}' if isinstance(summary.get(key), float)
+        else f'{label} {summary.get(key)}' for label, key in shown), flush=True)
     return status
 
 

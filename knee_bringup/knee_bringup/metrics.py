@@ -20,6 +20,23 @@ from knee_orthosis_ctrl.run_summary import cycles_mask
 from knee_bringup.runfiles import (LOADS, RECORDED_KNEE, REFERENCE_KNEE, SIMULATED_KNEE,
                                    RunData)
 
+#: The two knee errors of a run, each under one name in every output (``knee launch``, ``knee
+#: demo``, ``knee report``, summary.json): against the reference the controller tracked (the
+#: recording within the range-of-motion limits: what the controller is judged by, summary.json
+#: ``knee_rmse_deg``) and against the recording itself (``knee_rmse_vs_recording_deg``; larger
+#: wherever the limits clipped the reference).  Keys ending ``_vs_recording_deg`` are the latter.
+VS_REFERENCE = 'vs tracked reference'
+VS_RECORDING = 'vs recording'
+RMSE_VS_REFERENCE_KEY = 'knee_rmse_deg'
+RMSE_VS_RECORDING_KEY = 'knee_rmse_vs_recording_deg'
+PEAK_VS_REFERENCE_KEY = 'knee_max_abs_error_deg'
+#: label -> summary.json key of the headline numbers, in the order they are printed.
+KNEE_ERROR_ROWS: tuple[tuple[str, str], ...] = (
+    (f'knee RMSE {VS_REFERENCE}', RMSE_VS_REFERENCE_KEY),
+    (f'knee RMSE {VS_RECORDING}', RMSE_VS_RECORDING_KEY),
+    (f'knee peak |error| {VS_REFERENCE}', PEAK_VS_REFERENCE_KEY),
+)
+
 #: default number of points of a time-normalised cycle (0, 1, ..., 100 %).
 NORMALISED_POINTS = 101
 

@@ -4,10 +4,11 @@
   flexion over time, measured (blue, solid) against simulated (red, dashed), as the thesis draws
   them, with the heel strikes marked and the error underneath.
 * :func:`plot_knee_cycle` -- the same time-normalised to the gait cycle (0 % = heel strike),
-  mean ± SD over cycles, with the normative curve of Schwartz et al. 2008 (ANCHORS.md) in grey.
+  mean ± SD over cycles (a band only with two or more cycles), with the normative mean of
+  Schwartz et al. 2008 (ANCHORS.md, which gives no SD: no normal band) in grey.
 * :func:`plot_loads` -- orthosis and knee loads over the gait cycle (strap forces, screw force,
   motor torque, ACL/PCL and quadriceps tension), mean ± SD, healthy against orthosis run when both
-  are given.
+  are given; each axis says the load's sign convention (:attr:`Quantity.sign`).
 * :func:`plot_drift` -- a long session over time: per-cycle knee error and load peaks against the
   cycle's start, the controller's fault episodes shaded.
 
@@ -24,8 +25,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from knee_bringup.metrics import (NORMATIVE_KNEE_FLEXION_DEG, NORMATIVE_KNEE_FLEXION_PCT,
-                                  NormalisedCycles, RunAnalysis)
-from knee_bringup.runfiles import LOADS, REFERENCE_KNEE, SIMULATED_KNEE
+                                  VS_RECORDING, NormalisedCycles, RunAnalysis)
+from knee_bringup.runfiles import LOADS, REFERENCE_KNEE, SIMULATED_KNEE, Quantity
 
 #: thesis colours: measured (mocap) blue solid, simulation red dashed (Figures 7.3 / 7.5).
 MEASURED_STYLE = {'color': 'tab:blue', 'linestyle': '-', 'linewidth': 1.6}
@@ -36,17 +37,46 @@ DPI = 120
 #: the tracked reference is drawn when it departs from the measured angle by more than this (deg).
 REFERENCE_SHOWN_ABOVE_DEG = 0.05
 
+#: the shade of the alternate gait cycles in the time plot.
+CYCLE_SHADE = '0.93'
+#: legend text of the normative curve (its source gives the group mean, no SD).
+NORMATIVE_LABEL = 'normative mean (Schwartz et al. 2008; the source gives no SD)'
+
 FIGURE_TITLES = {
     'healthy': 'healthy knee model vs motion capture (cf. thesis Fig. 7.3)',
     'orthosis': 'knee + orthosis model vs motion capture (cf. thesis Fig. 7.5)',
 }
 
 
-def _band(ax: Axes, pct: np.ndarray, cyc: NormalisedCycles, label: str, **style: Any) -> None:
-    ax.plot(pct, cyc.mean, label=label, **style)
-    colour = style.get('color')
-    ax.fill_between(pct, cyc.mean - cyc.sd, cyc.mean + cyc.sd, color=colour, alpha=0.18,
-                    linewidth=0)
+#: fewest cycles for a standard deviation: one cycle is drawn as itself, without a band.
+SD_MIN_CYCLES = 2
+
+
+def band_label(what: str, cycles: int) -> str:
+    """Legend text of a curve over ``cycles`` gait cycles: mean ± SD only with two or more."""
+    if cycles >= SD_MIN_CYCLES:
+        return f'{what}, mean ± SD (n = {cycles})'
+    return f'{what} (1 cycle)' if cycles == 1 else what
+
+
+def _band(ax: Axes, pct: np.ndarray, cyc: NormalisedCycles, what: str, **style: Any) -> None:
+    n = int(cyc.cycles.shape[0])
+    ax.plot(pct, cyc.mean, label=band_label(what, n), **style)
+    if n >= SD_MIN_CYCLES:
+        ax.fill_between(pct, cyc.mean - cyc.sd, cyc.mean + cyc.sd, color=style.get('color'),
+                        alpha=0.18, linewidth=0)
+
+
+def axis_label(q: Quantity) -> str:
+    """A load's axis label: unit and, where the sign means something, the sign convention."""
+    return f'{q.unit}, {q.sign}' if q.sign else q.unit
+
+
+def _over_cycles(analyses: Sequence[RunAnalysis], columns: Sequence[str]) -> str:
+    """'mean ± SD over cycles' when some curve has two or more cycles, else 'one cycle'."""
+    most = max((a.normalised[c].cycles.shape[0] for a in analyses for c in columns
+                if c in a.normalised), default=0)
+    return 'mean ± SD over cycles' if most >= SD_MIN_CYCLES else 'one cycle'
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -54,8 +84,7 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def plot_knee_time(analysis: RunAnalysis, path: Path,
-                   others: Sequence[RunAnalysis] = ()) -> Path:
+def knee_time_figure(analysis: RunAnalysis, others: Sequence[RunAnalysis] = ()) -> Figure:
     """Knee flexion over time, measured vs simulated, heel strikes marked, error below; other
     runs' simulated knee (and error) overlaid in their mode's colour."""
     run = analysis.run
@@ -82,8 +111,9 @@ def plot_knee_time(analysis: RunAnalysis, path: Path,
     if analysis.cycles_from_events:
         for k, (t0, t1) in enumerate(analysis.cycles):
             if k % 2 == 0:
-                for a in (ax, ax_err):
-                    a.axvspan(t0, t1, color='0.93', zorder=0)
+                ax.axvspan(t0, t1, color=CYCLE_SHADE, zorder=0,
+                           label='full gait cycle (every other one shaded)' if k == 0 else None)
+                ax_err.axvspan(t0, t1, color=CYCLE_SHADE, zorder=0)
         hs = sorted({c[0] for c in analysis.cycles} | {c[1] for c in analysis.cycles})
         for a in (ax, ax_err):
             for x in hs:
@@ -99,34 +129,38 @@ def plot_knee_time(analysis: RunAnalysis, path: Path,
     ax_err.set_xlabel('time (s)')
     ax_err.grid(alpha=0.3)
     where = 'over the gait cycles' if analysis.cycles_from_events else 'over the run'
-    ax_err.text(0.99, 0.92, f'{where}: RMSE {analysis.cycles_rmse:.2f}°, '
+    ax_err.text(0.99, 0.92, f'{where}: knee RMSE {VS_RECORDING} {analysis.cycles_rmse:.2f}°, '
                 f'peak |error| {analysis.cycles_peak_abs_error:.2f}°',
                 transform=ax_err.transAxes, ha='right', va='top', fontsize=8,
                 bbox={'facecolor': 'white', 'alpha': 0.85, 'edgecolor': 'none'})
-    return _save(fig, path)
+    return fig
 
 
-def plot_knee_cycle(analysis: RunAnalysis, path: Path,
-                    others: Sequence[RunAnalysis] = ()) -> Path:
+def plot_knee_time(analysis: RunAnalysis, path: Path,
+                   others: Sequence[RunAnalysis] = ()) -> Path:
+    """Write :func:`knee_time_figure` to ``path`` (PNG)."""
+    return _save(knee_time_figure(analysis, others), path)
+
+
+def knee_cycle_figure(analysis: RunAnalysis, others: Sequence[RunAnalysis] = ()) -> Figure:
     """Time-normalised knee flexion, mean ± SD over cycles; other runs' simulations overlaid."""
     run = analysis.run
     fig = Figure(figsize=(8, 5), layout='constrained')
     ax = fig.subplots()
     meas = analysis.normalised.get(analysis.measured_column)
     if meas is not None:
-        _band(ax, meas.percent, meas, f'measured, mean ± SD (n = {meas.cycles.shape[0]})',
-              **MEASURED_STYLE)
+        _band(ax, meas.percent, meas, 'measured', **MEASURED_STYLE)
     sim = analysis.normalised.get(SIMULATED_KNEE.column)
     if sim is not None:
-        _band(ax, sim.percent, sim, f'simulated ({run.mode}), mean ± SD'
-              f' (n = {sim.cycles.shape[0]})', **SIMULATED_STYLE)
+        _band(ax, sim.percent, sim, f'simulated ({run.mode})', **SIMULATED_STYLE)
     for other in others:
         o = other.normalised.get(SIMULATED_KNEE.column)
         if o is not None:
-            _band(ax, o.percent, o, f'simulated ({other.run.mode}), mean ± SD',
+            _band(ax, o.percent, o, f'simulated ({other.run.mode})',
                   color=MODE_COLOURS[other.run.mode], linestyle='-.', linewidth=1.4)
+    # the normative source (docs/anchors.md "Gait") gives the group mean only: no band
     ax.plot(NORMATIVE_KNEE_FLEXION_PCT, NORMATIVE_KNEE_FLEXION_DEG, 'o', color='0.45',
-            markersize=4, label='normative mean (Schwartz et al. 2008)')
+            markersize=4, label=NORMATIVE_LABEL)
     ax.set_xlim(0, 100)
     xlabel = ('gait cycle (% from heel strike)' if analysis.cycles_from_events
               else 'run (% of duration; no gait events found)')
@@ -136,10 +170,16 @@ def plot_knee_cycle(analysis: RunAnalysis, path: Path,
                  fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc='upper left')
-    return _save(fig, path)
+    return fig
 
 
-def plot_loads(analyses: Sequence[RunAnalysis], path: Path) -> Path:
+def plot_knee_cycle(analysis: RunAnalysis, path: Path,
+                    others: Sequence[RunAnalysis] = ()) -> Path:
+    """Write :func:`knee_cycle_figure` to ``path`` (PNG)."""
+    return _save(knee_cycle_figure(analysis, others), path)
+
+
+def loads_figure(analyses: Sequence[RunAnalysis]) -> Figure:
     """Loads over the gait cycle (mean ± SD) for each run; one panel per load any run has."""
     if not analyses:
         raise ValueError('plot_loads: no runs given')
@@ -153,10 +193,10 @@ def plot_loads(analyses: Sequence[RunAnalysis], path: Path) -> Path:
             if q.column not in a.normalised:
                 continue
             cyc = a.normalised[q.column]
-            _band(ax, cyc.percent, cyc, f'{a.run.mode} (n = {cyc.cycles.shape[0]})',
-                  color=MODE_COLOURS[a.run.mode], linewidth=1.4)
+            _band(ax, cyc.percent, cyc, a.run.mode, color=MODE_COLOURS[a.run.mode],
+                  linewidth=1.4)
         ax.set_title(q.label, fontsize=9)
-        ax.set_ylabel(q.unit)
+        ax.set_ylabel(axis_label(q))
         ax.set_xlim(0, 100)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc='best')
@@ -166,8 +206,14 @@ def plot_loads(analyses: Sequence[RunAnalysis], path: Path) -> Path:
         ax.set_xlabel('gait cycle (%)')
         ax.xaxis.set_tick_params(labelbottom=True)
     side = analyses[0].run.side
-    fig.suptitle(f'loads over the gait cycle, {side} knee (mean ± SD over cycles)', fontsize=10)
-    return _save(fig, path)
+    over = _over_cycles(analyses, [q.column for q in present])
+    fig.suptitle(f'loads over the gait cycle, {side} knee ({over})', fontsize=10)
+    return fig
+
+
+def plot_loads(analyses: Sequence[RunAnalysis], path: Path) -> Path:
+    """Write :func:`loads_figure` to ``path`` (PNG)."""
+    return _save(loads_figure(analyses), path)
 
 
 def _shade_faults(ax: Axes, faults: Sequence[dict], t_end: float) -> None:
@@ -192,9 +238,10 @@ def plot_drift(analysis: RunAnalysis, path: Path) -> Path:
     fig = Figure(figsize=(9, 2.4 * nrows + 0.6), layout='constrained')
     axes = np.atleast_1d(fig.subplots(nrows, 1, sharex=True))
     ax = axes[0]
-    ax.plot(t0, [e.rmse for e in analysis.errors], '.-', color='tab:red', label='RMSE')
+    ax.plot(t0, [e.rmse for e in analysis.errors], '.-', color='tab:red',
+            label=f'knee RMSE {VS_RECORDING}')
     ax.plot(t0, [e.peak_abs_error for e in analysis.errors], '.-', color='tab:gray',
-            label='peak |error|')
+            label=f'peak |error| {VS_RECORDING}')
     _shade_faults(ax, faults, t_end)
     ax.set_ylabel('knee error (deg)')
     ax.set_title('knee tracking per gait cycle (simulated − measured)', fontsize=9)
@@ -202,7 +249,7 @@ def plot_drift(analysis: RunAnalysis, path: Path) -> Path:
     for ax, (qs, label) in zip(axes[1:], [p for p in panels if p[0]]):
         for q in qs:
             ax.plot(t0, analysis.load_peaks[q.column], '.-', linewidth=1.0,
-                    label=f'{q.label} ({q.unit})')
+                    label=f'{q.label} ({axis_label(q)})')
         _shade_faults(ax, faults, t_end)
         ax.set_ylabel(label)
     for ax in axes:

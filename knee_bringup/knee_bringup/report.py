@@ -28,7 +28,9 @@ import numpy as np
 from tqdm import tqdm
 
 from knee_bringup.export import (write_cycle_table, write_knee_mot, write_normalised_table)
-from knee_bringup.metrics import NORMALISED_POINTS, RunAnalysis, analyse_run
+from knee_bringup.metrics import (NORMALISED_POINTS, PEAK_VS_REFERENCE_KEY, RMSE_VS_RECORDING_KEY,
+                                  RMSE_VS_REFERENCE_KEY, VS_RECORDING, VS_REFERENCE, RunAnalysis,
+                                  analyse_run)
 from knee_bringup.plots import plot_drift, plot_knee_cycle, plot_knee_time, plot_loads
 from knee_bringup.runfiles import LOADS, SIMULATED_KNEE, RunData, load_run
 
@@ -111,29 +113,34 @@ def augmented_summary(analysis: RunAnalysis, files: dict[str, str],
     added: dict[str, Any] = {
         'report_cycles_from_events': analysis.cycles_from_events,
         'report_cycle_count': len(analysis.errors),
-        'report_knee_rmse_deg': _finite(analysis.cycles_rmse),
-        'report_knee_max_abs_error_deg': _finite(analysis.cycles_peak_abs_error),
+        # report_<run key>: the run's number recomputed from timeseries.csv and events.csv
+        # (metrics.KNEE_ERROR_ROWS: knee_rmse_deg is vs the tracked reference)
+        'report_' + RMSE_VS_REFERENCE_KEY: _finite(analysis.cycles_tracking_rmse),
+        'report_' + PEAK_VS_REFERENCE_KEY: _finite(analysis.cycles_tracking_peak_abs_error),
+        'report_' + RMSE_VS_RECORDING_KEY: _finite(analysis.cycles_rmse),
+        'report_knee_max_abs_error_vs_recording_deg': _finite(analysis.cycles_peak_abs_error),
         'report_measured_column': analysis.measured_column,
-        'report_tracking_knee_rmse_deg': _finite(analysis.cycles_tracking_rmse),
-        'report_tracking_knee_max_abs_error_deg': _finite(
-            analysis.cycles_tracking_peak_abs_error),
-        'report_run_knee_rmse_deg': _finite(analysis.overall_rmse),
-        'report_run_knee_max_abs_error_deg': _finite(analysis.overall_peak_abs_error),
+        'report_run_knee_rmse_vs_recording_deg': _finite(analysis.overall_rmse),
+        'report_run_knee_max_abs_error_vs_recording_deg': _finite(
+            analysis.overall_peak_abs_error),
         'cycle_t0_s': [e.t0_s for e in analysis.errors],
         'cycle_duration_s': [e.duration_s for e in analysis.errors],
-        'cycle_knee_rmse_deg': [_finite(r) for r in rmses],
-        'cycle_knee_peak_abs_error_deg': [_finite(e.peak_abs_error) for e in analysis.errors],
-        'cycle_knee_mean_error_deg': [_finite(e.mean_error) for e in analysis.errors],
-        'cycle_knee_rmse_deg_mean': _finite(float(np.mean(rmses))),
-        'cycle_knee_rmse_deg_max': _finite(float(np.max(rmses))),
+        'cycle_knee_rmse_vs_recording_deg': [_finite(r) for r in rmses],
+        'cycle_knee_peak_abs_error_vs_recording_deg': [_finite(e.peak_abs_error)
+                                                       for e in analysis.errors],
+        'cycle_knee_mean_error_vs_recording_deg': [_finite(e.mean_error) for e in analysis.errors],
+        'cycle_knee_rmse_vs_recording_deg_mean': _finite(float(np.mean(rmses))),
+        'cycle_knee_rmse_vs_recording_deg_max': _finite(float(np.max(rmses))),
     }
     for col, peaks in analysis.load_peaks.items():
         added[f'cycle_peak_{col}'] = [_finite(p) for p in peaks]
     if compare is not None:
         added['compare_run'] = str(compare.run.path)
         added['compare_mode'] = compare.run.mode
-        added['compare_knee_rmse_deg'] = _finite(compare.cycles_rmse)
-        added['compare_cycle_knee_rmse_deg'] = [_finite(e.rmse) for e in compare.errors]
+        added['compare_' + RMSE_VS_REFERENCE_KEY] = _finite(compare.cycles_tracking_rmse)
+        added['compare_' + RMSE_VS_RECORDING_KEY] = _finite(compare.cycles_rmse)
+        added['compare_cycle_knee_rmse_vs_recording_deg'] = [_finite(e.rmse)
+                                                             for e in compare.errors]
     added['report_files'] = files
     for k, v in added.items():
         out.setdefault(k, v)
@@ -215,16 +222,18 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
         '',
         '| quantity | value |',
         '|---|---|',
-        f'| RMSE over the gait cycles | {_fmt(analysis.cycles_rmse)}° |',
-        f'| peak \\|error\\| over the gait cycles | {_fmt(analysis.cycles_peak_abs_error)}° |',
-        f'| RMSE over the whole run (incl. before the first heel strike) |'
-        f' {_fmt(analysis.overall_rmse)}° |',
-        f'| peak \\|error\\| over the whole run | {_fmt(analysis.overall_peak_abs_error)}° |',
-        f'| RMSE / peak \\|error\\| against the reference the controller tracked |'
-        f' {_fmt(analysis.cycles_tracking_rmse)}° /'
+        f'| knee RMSE {VS_REFERENCE} (summary.json `{RMSE_VS_REFERENCE_KEY}`), over the gait'
+        f' cycles | {_fmt(analysis.cycles_tracking_rmse)}° |',
+        f'| knee peak \\|error\\| {VS_REFERENCE}, over the gait cycles |'
         f' {_fmt(analysis.cycles_tracking_peak_abs_error)}° |',
-        f"| RMSE / peak \\|error\\| as the run reported them (summary.json) |"
-        f" {_fmt(_num(s['knee_rmse_deg']))}° / {_fmt(_num(s['knee_max_abs_error_deg']))}° |",
+        f'| knee RMSE {VS_RECORDING} (`{RMSE_VS_RECORDING_KEY}`), over the gait cycles |'
+        f' {_fmt(analysis.cycles_rmse)}° |',
+        f'| knee peak \\|error\\| {VS_RECORDING}, over the gait cycles |'
+        f' {_fmt(analysis.cycles_peak_abs_error)}° |',
+        f'| knee RMSE {VS_RECORDING}, over the whole run (incl. before the first heel strike) |'
+        f' {_fmt(analysis.overall_rmse)}° |',
+        f'| knee peak \\|error\\| {VS_RECORDING}, over the whole run |'
+        f' {_fmt(analysis.overall_peak_abs_error)}° |',
         f"| gait cycles analysed | {len(analysis.errors)}"
         f"{'' if analysis.cycles_from_events else ' (no gait events: whole run as one window)'} |",
         f"| controller commands (out of limits) | {s['commands_total']}"
@@ -234,6 +243,8 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
         f" {_fmt(_num(s['solve_time_ms_p99']))} ms |",
         '',
         '### Per gait cycle',
+        '',
+        f'Errors {VS_RECORDING} (simulated − measured).',
         '',
         '| cycle | start (s) | duration (s) | RMSE (°) | peak \\|error\\| (°) | at (s) |'
         ' bias (°) |',
@@ -281,9 +292,10 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
         lines += [
             '## Compared run',
             '',
-            f'`{compare.run.path}` ({compare.run.mode} mode): knee RMSE'
-            f' {_fmt(compare.cycles_rmse)}° over its gait cycles, per cycle '
-            + ', '.join(f'{e.rmse:.2f}' for e in compare.errors) + '°.',
+            f'`{compare.run.path}` ({compare.run.mode} mode), over its gait cycles: knee RMSE'
+            f' {VS_REFERENCE} {_fmt(compare.cycles_tracking_rmse)}°, knee RMSE {VS_RECORDING}'
+            f' {_fmt(compare.cycles_rmse)}° (per cycle '
+            + ', '.join(f'{e.rmse:.2f}' for e in compare.errors) + '°).',
             '',
         ]
     if 'animation_gif' in files:
@@ -374,14 +386,15 @@ def run(args: argparse.Namespace) -> int:
     summary = write_report(run_data, out, compare, frames=args.frames, cycle=args.cycle,
                            animation=not args.no_animation, points=args.points,
                            params_file=args.params)
-    per_cycle = [_fmt(_num(r)) for r in summary['cycle_knee_rmse_deg']]
+    per_cycle = [_fmt(_num(r)) for r in summary['cycle_knee_rmse_vs_recording_deg']]
     if len(per_cycle) > PRINTED_CYCLES:         # a long session: the ends, the rest in report.md
         half = PRINTED_CYCLES // 2
         per_cycle = per_cycle[:half] + ['...'] + per_cycle[-half:]
     print(f"knee report: {run_data.mode} run, {run_data.side} knee, "
-          f"{summary['report_cycle_count']} cycles, knee RMSE over the cycles "
-          f"{_fmt(_num(summary['report_knee_rmse_deg']))} deg (per cycle "
-          + ', '.join(per_cycle)
-          + f"), peak |error| {_fmt(_num(summary['report_knee_max_abs_error_deg']))} deg")
+          f"{summary['report_cycle_count']} cycles: knee RMSE {VS_REFERENCE} "
+          f"{_fmt(_num(summary['report_' + RMSE_VS_REFERENCE_KEY]))} deg, knee RMSE "
+          f"{VS_RECORDING} {_fmt(_num(summary['report_' + RMSE_VS_RECORDING_KEY]))} deg "
+          "(per cycle " + ', '.join(per_cycle) + f"), peak |error| {VS_RECORDING} "
+          f"{_fmt(_num(summary['report_knee_max_abs_error_vs_recording_deg']))} deg")
     print(f'knee report: wrote {out}/report.md')
     return 0

@@ -253,6 +253,9 @@ class Quantity:
     label: str
     unit: str
     orthosis_only: bool = False
+    #: what a positive value means, where the sign means something (axis labels); '' for a
+    #: magnitude or a tension that cannot be negative.
+    sign: str = ''
 
 
 #: the knee angles compared in the report (degrees).  The measured (motion capture) knee angle is
@@ -266,11 +269,16 @@ SIMULATED_KNEE = Quantity('knee_flexion_deg', 'simulated knee flexion', 'deg')
 
 #: the loads the report shows over the gait cycle (orthosis interface, actuator, ligaments).
 LOADS: tuple[Quantity, ...] = (
-    Quantity('thigh_strap_force_n', 'thigh strap force', 'N', orthosis_only=True),
-    Quantity('shank_strap_force_n', 'shank strap force', 'N', orthosis_only=True),
-    Quantity('screw_force_n', 'ball-screw axial force', 'N', orthosis_only=True),
-    Quantity('motor_torque_nm', 'motor torque', 'N·m', orthosis_only=True),
-    Quantity('acl_tension_n', 'ACL tension', 'N'),
-    Quantity('pcl_tension_n', 'PCL tension', 'N'),
-    Quantity('quadriceps_tension_n', 'quadriceps tension', 'N'),
+    # signs as knee_model.orthosis writes them (OrthosisDynamics outputs)
+    Quantity('thigh_strap_force_n', 'thigh strap force', 'N', orthosis_only=True,
+             sign='+ = thigh shell displaced proximally'),
+    Quantity('shank_strap_force_n', 'shank strap force', 'N', orthosis_only=True,
+             sign='magnitude (shear and normal)'),
+    Quantity('screw_force_n', 'ball-screw axial force', 'N', orthosis_only=True,
+             sign='+ = lengthening the screw'),
+    Quantity('motor_torque_nm', 'motor torque', 'N·m', orthosis_only=True,
+             sign='+ = lengthening the screw'),
+    Quantity('acl_tension_n', 'ACL tension', 'N', sign='tension ≥ 0'),
+    Quantity('pcl_tension_n', 'PCL tension', 'N', sign='tension ≥ 0'),
+    Quantity('quadriceps_tension_n', 'quadriceps tension', 'N', sign='tension ≥ 0'),
 )

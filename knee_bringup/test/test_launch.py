@@ -369,6 +369,8 @@ def test_knee_launch_runs_the_real_graph_and_writes_the_run_directory(tmp_path: 
     for key in ('recorder', 'model', 'controller', 'mocap'):
         assert any(line.startswith(f'[{key}] ') for line in lines), key
     assert '[controller]' in log and 'MPC ready' in log
+    # the run's two knee errors, named as knee demo, knee report and summary.json name them
+    assert 'knee RMSE vs tracked reference' in log and 'knee RMSE vs recording' in log
     assert _wait_gone(descendants) == []
     status = check_bag(out / 'bag')
     assert status.complete, status.describe()

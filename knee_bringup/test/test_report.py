@@ -51,7 +51,9 @@ def report(runs: dict[str, Path]) -> Path:
     res = _knee(str(runs['orthosis']), '--compare', str(runs['healthy']), '--out', str(out),
                 '--frames', str(FRAMES))
     assert res.returncode == 0, res.stderr
-    assert 'knee RMSE' in res.stdout
+    # the first line names both knee errors, as knee launch, knee demo and summary.json do
+    first = res.stdout.splitlines()[0]
+    assert 'knee RMSE vs tracked reference' in first and 'knee RMSE vs recording' in first
     assert 'knee report' in res.stderr  # the progress bar goes to stderr
     return out
 
@@ -89,22 +91,26 @@ def test_summary_keeps_the_run_keys_and_adds_per_cycle_numbers(runs, report: Pat
     n = augmented['report_cycle_count']
     # the bundled walk holds three right heel strikes: two full cycles
     assert n == 2 and augmented['report_cycles_from_events'] is True
-    assert len(augmented['cycle_knee_rmse_deg']) == n
+    assert len(augmented['cycle_knee_rmse_vs_recording_deg']) == n
     # stride time of adult walking 1.0-1.25 s (ANCHORS.md, Gait)
     assert all(1.0 <= d <= 1.25 for d in augmented['cycle_duration_s'])
     # the tracking error over the gait cycles, recomputed from timeseries.csv and events.csv,
     # agrees with the producer's knee_rmse_deg (same samples, same reference; CSV rounding only)
-    assert augmented['report_tracking_knee_rmse_deg'] == pytest.approx(
+    assert augmented['report_knee_rmse_deg'] == pytest.approx(
         original['knee_rmse_deg'], abs=1e-4)
-    assert augmented['report_tracking_knee_max_abs_error_deg'] == pytest.approx(
+    assert augmented['report_knee_max_abs_error_deg'] == pytest.approx(
         original['knee_max_abs_error_deg'], abs=1e-4)
+    # and the error against the recording, the producer's knee_rmse_vs_recording_deg
+    assert augmented['report_knee_rmse_vs_recording_deg'] == pytest.approx(
+        original['knee_rmse_vs_recording_deg'], abs=1e-4)
     # against the measured angle (the recording, before the orthosis's 0-90° range of motion)
     # the error can only be larger where the reference was clipped
     assert augmented['report_measured_column'] == 'recorded_knee_flexion_deg'
-    assert augmented['report_knee_rmse_deg'] >= augmented['report_tracking_knee_rmse_deg'] - 0.01
+    assert (augmented['report_knee_rmse_vs_recording_deg']
+            >= augmented['report_knee_rmse_deg'] - 0.01)
     # the whole run includes the samples before the first heel strike: never a smaller peak
-    assert augmented['report_run_knee_max_abs_error_deg'] >= (
-        augmented['report_knee_max_abs_error_deg'] - 1e-9)
+    assert augmented['report_run_knee_max_abs_error_vs_recording_deg'] >= (
+        augmented['report_knee_max_abs_error_vs_recording_deg'] - 1e-9)
     assert augmented['compare_mode'] == 'healthy'
 
 
@@ -144,7 +150,7 @@ def test_normalised_measured_curve_is_normal_walking(report: Path) -> None:
     assert 65.0 <= pct[np.argmax(meas)] <= 78.0
     # the simulated knee follows the measured one (bounded by the run's worst error)
     summary = json.loads((report / 'summary.json').read_text())
-    assert np.abs(sim - meas).max() <= summary['report_knee_max_abs_error_deg'] + 0.5
+    assert np.abs(sim - meas).max() <= summary['report_knee_max_abs_error_vs_recording_deg'] + 0.5
 
 
 def test_mot_is_the_knee_angle_with_opensim_sign(runs, report: Path) -> None:
@@ -187,8 +193,12 @@ def test_animation_has_the_requested_frames_and_moves(report: Path) -> None:
 def test_report_md_quotes_the_numbers_and_links_existing_files(report: Path) -> None:
     text = (report / 'report.md').read_text()
     summary = json.loads((report / 'summary.json').read_text())
-    assert f"{summary['report_knee_rmse_deg']:.2f}°" in text
-    for r in summary['cycle_knee_rmse_deg']:
+    # both knee errors, each under its one name (metrics.KNEE_ERROR_ROWS)
+    assert (f"knee RMSE vs tracked reference (summary.json `knee_rmse_deg`), over the gait cycles"
+            f" | {summary['report_knee_rmse_deg']:.2f}°") in text
+    assert (f"knee RMSE vs recording (`knee_rmse_vs_recording_deg`), over the gait cycles"
+            f" | {summary['report_knee_rmse_vs_recording_deg']:.2f}°") in text
+    for r in summary['cycle_knee_rmse_vs_recording_deg']:
         assert f'{r:.2f}' in text
     for link in ('report_knee_time.png', 'report_knee_cycle.png', 'report_loads.png',
                  'animation.gif'):
@@ -226,9 +236,64 @@ def test_healthy_run_alone_reports_without_orthosis_loads(runs) -> None:
     assert 'acl_tension_n_peak' in rows[0] and 'screw_force_n_peak' not in rows[0]
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['mode'] == 'healthy' and 'compare_run' not in summary
-    assert summary['report_tracking_knee_rmse_deg'] == pytest.approx(
+    assert summary['report_knee_rmse_deg'] == pytest.approx(
         run.summary['knee_rmse_deg'], abs=1e-4)
     # the healthy model's range (−10..120°) clips nothing of this walk: measured = reference
-    assert summary['report_knee_rmse_deg'] == pytest.approx(
-        summary['report_tracking_knee_rmse_deg'], abs=1e-6)
+    assert summary['report_knee_rmse_vs_recording_deg'] == pytest.approx(
+        summary['report_knee_rmse_deg'], abs=1e-6)
     assert not (out / 'animation.gif').exists()
+
+
+def test_figures_say_what_they_draw(runs) -> None:
+    """Legends name the event lines and the shaded windows; '± SD' (and its band) only with two
+    or more cycles; the normative curve says it has no SD; load axes carry the sign convention."""
+    import dataclasses
+
+    from matplotlib.collections import PolyCollection
+
+    from knee_bringup.metrics import NormalisedCycles, analyse_run
+    from knee_bringup.plots import (NORMATIVE_LABEL, knee_cycle_figure, knee_time_figure,
+                                    loads_figure)
+
+    def legend(ax) -> list[str]:
+        return [t.get_text() for t in ax.get_legend().get_texts()]
+
+    def bands(ax) -> int:
+        return sum(isinstance(c, PolyCollection) for c in ax.collections)
+
+    analysis = analyse_run(load_run(runs['orthosis']))
+    texts = legend(knee_time_figure(analysis).axes[0])
+    assert 'full gait cycle (every other one shaded)' in texts
+    assert f'{SIDE} heel strike' in texts
+    ax = knee_cycle_figure(analysis).axes[0]
+    assert 'measured, mean ± SD (n = 2)' in legend(ax) and NORMATIVE_LABEL in legend(ax)
+    assert bands(ax) == 2                                   # measured and simulated
+    one = dataclasses.replace(analysis, normalised={
+        k: NormalisedCycles(v.percent, v.cycles[:1]) for k, v in analysis.normalised.items()})
+    ax = knee_cycle_figure(one).axes[0]
+    assert 'measured (1 cycle)' in legend(ax)
+    assert not any('SD (n' in t for t in legend(ax)) and bands(ax) == 0
+    fig = loads_figure([one])
+    assert fig.get_suptitle().endswith('(one cycle)')
+    labels = {a.get_title(): a.get_ylabel() for a in fig.axes if a.get_visible()}
+    assert labels['ball-screw axial force'] == 'N, + = lengthening the screw'
+    assert labels['motor torque'] == 'N·m, + = lengthening the screw'
+    assert labels['ACL tension'] == 'N, tension ≥ 0'
+    assert loads_figure([analysis]).get_suptitle().endswith('(mean ± SD over cycles)')
+
+
+def test_demo_table_names_both_knee_errors_as_summary_json(runs) -> None:
+    """knee demo prints the run's two knee errors under the labels knee launch and knee report
+    use, with summary.json's numbers (issue 11: the demo said 1.06 deg where the report said
+    1.96 for the same run, one against the tracked reference, one against the recording)."""
+    from knee_bringup.demo import format_summary
+    summaries = {m: json.loads((runs[m] / 'summary.json').read_text())
+                 for m in ('healthy', 'orthosis')}
+    import re
+    rows = {m.group(1): m.group(2).split() for m in
+            (re.match(r'(\S.*?)\s{2,}(\S.*)$', line) for line in
+             format_summary(summaries).splitlines()[1:]) if m}
+    for label, key in (('knee RMSE vs tracked reference [deg]', 'knee_rmse_deg'),
+                       ('knee RMSE vs recording [deg]', 'knee_rmse_vs_recording_deg'),
+                       ('knee peak |error| vs tracked reference [deg]', 'knee_max_abs_error_deg')):
+        assert rows[label] == [f"{summaries[m][key]:.2f}" for m in ('healthy', 'orthosis')], label
