@@ -35,6 +35,7 @@ import numpy as np
 from knee_mocap.angles import compute_knee_angles
 from knee_mocap.mocap_node import bundled_recording
 from knee_mocap.recording import load_recording
+from knee_model import inputs
 from knee_model.compiled import FAST_FLAGS, compile_function, find_compiler
 from machine import describe
 from knee_model.dynamics import KneeDynamics, lagrange_terms, rk4_function
@@ -56,30 +57,31 @@ def gait_inputs(model: KneeDynamics, seconds: float, rate_hz: float) -> tuple[np
     tm = np.mod(t, period)
     q_ref = np.interp(tm, t_rec, ka.flexion_rad[side])
     lq = model.linkage.sweep(np.clip(q_ref, model.q_min_rad, model.q_max_rad))['quadriceps_length_m']
-    w = np.vstack([np.interp(tm, t_rec, ka.thigh_inclination_rad[side]),
-                   np.interp(tm, t_rec, ka.thigh_rate_rad_s[side]),
-                   np.interp(tm, t_rec, ka.thigh_acc_rad_s2[side])])
+    w = inputs.matrix({'thigh_angle_rad': np.interp(tm, t_rec, ka.thigh_inclination_rad[side]),
+                       'thigh_rate_rad_s': np.interp(tm, t_rec, ka.thigh_rate_rad_s[side]),
+                       'thigh_acc_rad_s2': np.interp(tm, t_rec, ka.thigh_acc_rad_s2[side])}).T
     return t, lq.reshape(1, -1), w, q_ref
 
 
 def ad_lagrangian_model(model: KneeDynamics) -> Any:
     """The same knee with ``f`` built as before: the Lagrangian differentiated twice by casadi
     (``lagrange_terms``) instead of the closed form the model now uses (A/B in the same run)."""
-    x, u, w = ca.SX.sym('x', 2), ca.SX.sym('u', 1), ca.SX.sym('w', 3)
+    x, u, w = ca.SX.sym('x', 2), ca.SX.sym('u', 1), inputs.symbol()
     q, qd = x[0], x[1]
     pose = model.linkage.pose_sx(q)
     mass, q_frame, _, _ = lagrange_terms(model.bodies_sx(q, pose), ca.vertcat(q), ca.vertcat(qd), w,
                                          ca.DM(model.hip_position_m), model.gravity_m_s2)
     qdd = (q_frame + model.passive_moment_sx(q, qd) + model.muscle_forces_sx(q, qd, u[0], pose)['moment_nm']) / mass
     f = ca.Function('f', [x, u, w], [ca.cse(ca.vertcat(qd, qdd))], ['x', 'u', 'w'], ['xdot'])
-    rk4 = rk4_function(f, 2, 1, 3)
+    rk4 = rk4_function(f, 2, 1, inputs.NW)
 
     class _AD:
         def trajectory_function(self, n_steps: int, method: str = 'rk4') -> ca.Function:
-            xs, us, ws, dt = ca.SX.sym('x', 2), ca.SX.sym('u', 1), ca.SX.sym('w', 3), ca.SX.sym('dt')
+            xs, us, ws, dt = ca.SX.sym('x', 2), ca.SX.sym('u', 1), inputs.symbol(), ca.SX.sym('dt')
             one = ca.Function('step', [xs, ca.vertcat(us, ws, dt)], [rk4(xs, us, ws, dt)])
             acc = one.mapaccum('traj', n_steps)
-            x0, U, W, h = ca.MX.sym('x0', 2), ca.MX.sym('U', 1, n_steps), ca.MX.sym('W', 3, n_steps), ca.MX.sym('dt')
+            x0, U, h = ca.MX.sym('x0', 2), ca.MX.sym('U', 1, n_steps), ca.MX.sym('dt')
+            W = ca.MX.sym('W', inputs.NW, n_steps)
             return ca.Function(f'knee_trajectory_ad_{n_steps}', [x0, U, W, h],
                                [acc(x0, ca.vertcat(U, W, ca.repmat(h, 1, n_steps)))])
     print(f'AD-Lagrangian f (the form used before, same bodies and pose): {f.n_instructions()} instructions, '

@@ -24,6 +24,7 @@ from knee_bringup.fitting.executor import ResultStore, Runner
 from knee_bringup.fitting.study import optimise, rank, sample_designs
 from knee_bringup.fitting.subject import subject_from_static
 from knee_mocap.recording import load_recording
+from knee_model import inputs
 from knee_model.linkage import KneeLinkage
 from knee_model.orthosis import HingeKnee, OrthosisDynamics, OrthosisLinkage, OrthosisParams
 
@@ -112,6 +113,6 @@ def test_kinematic_pistoning_is_the_stiff_strap_cuff_sliding_of_the_dynamic_mode
     assert kin == pytest.approx(2 * math.hypot(*e) * np.sin(q / 2), abs=1e-9)
     for qq, k in zip(q, kin):
         x, u = dyn.static_equilibrium(float(qq))
-        sim = dyn.outputs(x, [u], np.zeros(3))['cuff_sliding_m']
+        sim = dyn.outputs(x, [u], inputs.zeros())['cuff_sliding_m']
         # the shells may turn slightly against the bones under gravity: 6 % or 0.1 mm
         assert sim == pytest.approx(k, rel=0.06, abs=1e-4)

@@ -43,6 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='subject file written by `knee subject`: the knee model personalised '
                              'to the subject for --side (fields set in the --params model_node '
                              'section win)')
+    parser.add_argument('--stance', action='store_true',
+                        help="offline only: the plant and the MPC's preview also get the "
+                             "recording's foot load at the ankle (force plates through the foot's "
+                             "inverse dynamics) and hip motion, and the knee has no foot of its own "
+                             '(issue 9 section 1; the ROS graph does not carry these yet)')
     parser.add_argument('--no-compile', action='store_true',
                         help='evaluate the MPC and the plant with the casadi virtual machine (no C compiler)')
 
@@ -56,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.out).exists():
         raise FileExistsError(f'{args.out}: output directory exists (refusing to overwrite)')
     result = simulate(args.mode, input_path, args.out, side=args.side, params_path=args.params,
-                      compile=not args.no_compile, subject=args.subject)
+                      compile=not args.no_compile, subject=args.subject, stance=args.stance)
     shown = {k: result.summary[k] for k in _PRINTED if k in result.summary}
     shown['limits_binding'] = {k: v['fraction_of_steps']
                                for k, v in result.summary['limits_binding'].items()}

@@ -35,3 +35,44 @@ def test_missing_input_and_bad_params_are_one_line_errors(tmp_path: Path,
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and 'rate_hz' in err[0] and 'p.yaml' in err[0]
     assert not (tmp_path / 'b').exists()
+
+
+def _loading_response_peaks_bw(run: Path) -> list[tuple[float, float]]:
+    """(contact, quadriceps) peaks over 0-20 % of each full cycle, in body weights of the
+    bundled walk's subject (PROCESSING Bodymass 74 kg)."""
+    import csv
+
+    import numpy as np
+    body_weight_n = 74.0 * 9.80665
+    summary = json.loads((run / 'summary.json').read_text())
+    with (run / 'timeseries.csv').open(newline='', encoding='utf-8') as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r['time_s']) for r in rows])
+    contact = np.array([float(r['contact_force_n']) for r in rows])
+    quad = np.array([float(r['quadriceps_tension_n']) for r in rows])
+    out = []
+    for a, b in summary['cycle_windows_s']:
+        m = (t >= a) & (t < a + 0.2 * (b - a))
+        out.append((contact[m].max() / body_weight_n, quad[m].max() / body_weight_n))
+    return out
+
+
+def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
+    """``--stance``: the plant and the preview get the foot's load at the ankle and the hip's
+    motion (offline).  In loading response (0-20 % of the cycle) the knee then carries what
+    walking loads it with: tibiofemoral contact 2-3.5 body weights (instrumented implants,
+    Kutzner 2010: 2.5-3 BW) and a working quadriceps, where the leg swinging in the air gives
+    under 1 BW of contact; the tracking stays within 1.5 deg."""
+    air, stance = tmp_path / 'air', tmp_path / 'stance'
+    assert main(['simulate', '--mode', 'healthy', '--out', str(air), '--no-compile']) == 0
+    assert main(['simulate', '--mode', 'healthy', '--stance', '--out', str(stance),
+                 '--no-compile']) == 0
+    summary = json.loads((stance / 'summary.json').read_text())
+    assert summary['exogenous_inputs']['signals'][-3:] == [
+        'ankle_force_anterior_n', 'ankle_force_proximal_n', 'ankle_moment_nm']
+    assert summary['knee_rmse_deg'] <= 1.5 and summary['commands_out_of_limits'] == 0
+    assert 'exogenous_inputs' not in json.loads((air / 'summary.json').read_text())
+    for contact_bw, quad_bw in _loading_response_peaks_bw(stance):
+        assert 2.0 <= contact_bw <= 3.5 and quad_bw > 0.8
+    for contact_bw, _ in _loading_response_peaks_bw(air):
+        assert contact_bw < 1.0

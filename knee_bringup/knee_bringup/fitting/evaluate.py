@@ -50,6 +50,7 @@ from knee_bringup.fitting.subject import Subject
 from knee_mocap.angles import compute_knee_angles
 from knee_mocap.events import detect_events, full_cycles
 from knee_mocap.recording import load_recording
+from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.linkage import KneeLinkage
 from knee_model.orthosis import (HingeKnee, KneeTerms, OrthosisDynamics, OrthosisGeometryError,
@@ -239,7 +240,8 @@ def healthy_run(subject: Subject, case: GaitCase) -> dict[str, float]:
     acl, pcl, att, err = [], [], [], []
     for sl in case.cycle_slices():
         t, q = case.time_s[sl], case.flexion_rad[sl]
-        w = np.stack([case.thigh_rad[sl], case.thigh_rate_rad_s[sl], case.thigh_acc_rad_s2[sl]], axis=1)
+        w = inputs.matrix({'thigh_angle_rad': case.thigh_rad[sl], 'thigh_rate_rad_s': case.thigh_rate_rad_s[sl],
+                           'thigh_acc_rad_s2': case.thigh_acc_rad_s2[sl]}, f'gait case {case.name}')
         q_lead = np.interp(t + HEALTHY_LEAD_S, t, q)
         u = np.array([kd.input_for_static(float(qq), ww)[0] for qq, ww in zip(q_lead, w)])
         x = kd.initial_state(float(q[0]))
@@ -382,7 +384,8 @@ def simulate_cycle(dyn: OrthosisDynamics, case: GaitCase, sl: slice, q_min: floa
     range-of-motion limits); arrays per frame, or None if the state diverged."""
     t = case.time_s[sl]
     q_ref = np.clip(case.flexion_rad[sl], q_min, q_max)
-    w = np.stack([case.thigh_rad[sl], case.thigh_rate_rad_s[sl], case.thigh_acc_rad_s2[sl]], axis=1)
+    w = inputs.matrix({'thigh_angle_rad': case.thigh_rad[sl], 'thigh_rate_rad_s': case.thigh_rate_rad_s[sl],
+                       'thigh_acc_rad_s2': case.thigh_acc_rad_s2[sl]}, f'gait case {case.name}')
     lead = 1.0 / dyn.params.position_loop_gain_1_s
     q_lead = np.interp(t + lead, t, q_ref)
     u_all = np.clip(np.asarray(dyn.linkage.screw_length(q_lead), float), dyn.u_min, dyn.u_max)
