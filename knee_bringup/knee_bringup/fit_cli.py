@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
 from knee_bringup.fitting.design import load_design_space
 from knee_bringup.fitting.evaluate import CONTROLLERS, MODES, load_gait_cases, make_context
@@ -49,7 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--side', choices=('left', 'right'), action='append', default=None,
                         help='leg(s) to evaluate (default: every side with markers)')
     parser.add_argument('--max-cycles', type=int, default=None, help='at most N full cycles per side')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--no-progress', action='store_true',
+                        help='no progress display (default: one bar of designs done / total and '
+                             'time left; a plain line every 10 s when stderr is not a terminal)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     ctx = make_context(subject, cases, args.mode, args.controller)
     outcome = run_study(space, ctx, args.out, workers=args.workers, scheduler=args.scheduler,
                         samples=args.samples, max_evaluations=args.max_evaluations,
-                        progress=not args.no_progress and sys.stderr.isatty(),
+                        progress=not args.no_progress,
                         subject_name=subject.name, inputs=args.input)
     w = outcome.winner
     print(f'knee fit: {len(outcome.ranked)} designs ranked ({outcome.evaluated} evaluated, '

@@ -110,3 +110,46 @@ def test_mpc_controller_evaluation_respects_the_drive_limits():
     v = code_version('mpc')
     assert evaluation_key(d, ctx, v) != evaluation_key(d, ff, v)
     assert code_version('mpc') != code_version('feedforward')
+
+
+def test_fit_shows_one_overall_progress_line_off_a_terminal(study):
+    """Issue 11: one display for the whole study (sample + optimiser budget), designs done /
+    total and time left; stderr is a pipe here, so plain lines, the last at the real total."""
+    import re
+    tmp, subject, out, cmd, r = study
+    lines = [ln for ln in r.stderr.splitlines() if re.match(r'knee fit: \d+/\d+ designs done', ln)]
+    assert lines, r.stderr
+    assert '\r' not in r.stderr                      # no bar redrawn in a log
+    first = re.match(r'knee fit: (\d+)/(\d+) designs done', lines[0])
+    # 2 named candidates + 3 samples + a budget of 2 optimiser evaluations
+    assert first is not None and int(first.group(2)) == 7
+    assert 'left' in lines[0] and 'elapsed' in lines[0]
+    last = re.match(r'knee fit: (\d+)/(\d+) designs done \(100 %\)', lines[-1])
+    rows = list(csv.DictReader(open(out / 'designs.csv', encoding='utf-8')))
+    assert last is not None and int(last.group(1)) == int(last.group(2)) >= len(rows)
+
+
+def test_study_progress_on_a_terminal_and_off(tmp_path):
+    """The bar on a terminal counts designs against the total; the plain line gives the time
+    left from the evaluations' rate (designs found in the store count as done, not in the rate)."""
+    import io
+
+    from knee_bringup.fitting.progress import StudyProgress
+    t = [0.0]
+    log = io.StringIO()
+    p = StudyProgress(10, stream=log, terminal=False, interval_s=5.0, now=lambda: t[0])
+    p.advance(4, reused=True)                 # a resumed study: 4 from the store
+    assert log.getvalue() == 'knee fit: 4/10 designs done (40 %), 0:00 elapsed\n'
+    t[0] = 3.0
+    p.advance(1)                               # within the interval: no line
+    t[0] = 6.0
+    p.advance(1)                               # 2 evaluated in 6 s: 4 left, about 12 s
+    assert log.getvalue().splitlines()[-1] == ('knee fit: 6/10 designs done (60 %), 0:06 '
+                                               'elapsed, about 0:12 left')
+    p.finish()                                 # the optimiser stopped early: 6 is all
+    assert log.getvalue().splitlines()[-1].startswith('knee fit: 6/6 designs done (100 %)')
+    bar_out = io.StringIO()
+    bar = StudyProgress(5, stream=bar_out, terminal=True)
+    bar.advance(3)
+    bar.finish()
+    assert 'knee fit' in bar_out.getvalue() and '3/3' in bar_out.getvalue()

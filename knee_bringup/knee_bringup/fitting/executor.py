@@ -31,6 +31,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 from tqdm import tqdm
 
+from knee_bringup.fitting.progress import StudyProgress
+
 from knee_bringup.fitting.design import Design
 from knee_bringup.fitting.evaluate import EvalContext, evaluate_design
 
@@ -136,11 +138,15 @@ class Runner:
 
     def __init__(self, ctx: EvalContext, store: ResultStore, workers: int = 1,
                  scheduler: Any = None, progress: bool = True,
-                 on_result: Callable[[str, dict[str, Any]], None] | None = None):
+                 on_result: Callable[[str, dict[str, Any]], None] | None = None,
+                 display: StudyProgress | None = None):
+        """``display``: the study's one progress display (every design done, evaluated or found
+        in the store, advances it); without it, ``progress`` draws a bar per :meth:`evaluate`."""
         if workers < 1:
             raise ValueError(f'--workers must be >= 1, got {workers}')
         self.ctx, self.store, self.workers = ctx, store, int(workers)
-        self.progress = progress
+        self.progress = progress and display is None
+        self.display = display
         self.on_result = on_result
         self.version = code_version(ctx.controller)
         self.evaluated = 0          # evaluations run by this runner
@@ -184,6 +190,8 @@ class Runner:
                 todo[k] = d
         bar = tqdm(total=len(set(keys)), initial=len(set(keys)) - len(todo), desc=label, unit='design',
                    disable=not self.progress, file=sys.stderr, leave=False)
+        if self.display is not None:
+            self.display.advance(len(set(keys)) - len(todo), reused=True)
         try:
             if todo:
                 if self._client is not None:
@@ -204,6 +212,8 @@ class Runner:
         results[key] = res
         self.evaluated += 1
         bar.update(1)
+        if self.display is not None:
+            self.display.advance(1)
         if self.on_result is not None:
             self.on_result(key, res)
 

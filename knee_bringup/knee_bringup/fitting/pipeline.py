@@ -17,6 +17,7 @@ from typing import Any, Sequence
 from knee_bringup.fitting.design import DesignSpace
 from knee_bringup.fitting.evaluate import CONTROLLER_LABELS, EvalContext
 from knee_bringup.fitting.executor import ResultStore, Runner
+from knee_bringup.fitting.progress import StudyProgress
 from knee_bringup.fitting.report import (PARETO_NAME, REPORT_NAME, TABLE_NAME, plot_pareto,
                                          write_report, write_table)
 from knee_bringup.fitting.study import (optimise, pareto_indices, rank, sample_designs, status)
@@ -71,18 +72,44 @@ def run_study(space: DesignSpace, ctx: EvalContext, out: str | Path, *, workers:
     out = Path(out)
     prepare_out_dir(out, _study_identity(space, ctx))
     store = ResultStore(out)
-    with Runner(ctx, store, workers=workers, scheduler=scheduler, progress=progress) as runner:
-        sample = sample_designs(space, n=samples)
-        results = runner.evaluate(sample, 'sampling')
-        ranked = rank(results, space)
-        opt_msg = 'no feasible start'
-        if ranked and ranked[0].get('feasible'):
-            opt = optimise(space, ranked[0], runner.evaluate, max_evaluations=max_evaluations)
-            results += opt.evaluations
-            opt_msg = opt.message or ('converged' if opt.success else 'stopped')
-        ranked = rank(results, space)
-        executor_name = runner.executor_name
-        evaluated, reused = runner.evaluated, runner.reused
+    sample = sample_designs(space, n=samples)
+    # one display for the whole study: the sample, then up to the optimiser's budget
+    budget = space.max_evaluations if max_evaluations is None else max_evaluations
+    display = StudyProgress(len(sample) + budget) if progress else None
+    try:
+        with Runner(ctx, store, workers=workers, scheduler=scheduler, progress=False,
+                    display=display) as runner:
+            results, ranked, opt_msg = _sample_and_optimise(space, runner, sample,
+                                                            max_evaluations)
+            executor_name = runner.executor_name
+            evaluated, reused = runner.evaluated, runner.reused
+        if display is not None:
+            display.finish()
+    finally:
+        if display is not None:
+            display.close()
+    return _write_outputs(space, ctx, out, results, ranked, opt_msg, executor_name, evaluated,
+                          reused, subject_name, inputs)
+
+
+def _sample_and_optimise(space: DesignSpace, runner: Runner, sample: list[Any],
+                         max_evaluations: int | None) -> tuple[list[dict[str, Any]],
+                                                               list[dict[str, Any]], str]:
+    """Evaluate the sample, optimise from its best feasible design; results, ranked, message."""
+    results = runner.evaluate(sample, 'sampling')
+    ranked = rank(results, space)
+    opt_msg = 'no feasible start'
+    if ranked and ranked[0].get('feasible'):
+        opt = optimise(space, ranked[0], runner.evaluate, max_evaluations=max_evaluations)
+        results += opt.evaluations
+        opt_msg = opt.message or ('converged' if opt.success else 'stopped')
+    return results, rank(results, space), opt_msg
+
+
+def _write_outputs(space: DesignSpace, ctx: EvalContext, out: Path, results: list[dict[str, Any]],
+                   ranked: list[dict[str, Any]], opt_msg: str, executor_name: str, evaluated: int,
+                   reused: int, subject_name: str, inputs: Sequence[str]) -> StudyOutcome:
+    """The table, the Pareto plot and the report of a finished study."""
     # the front among the designs that meet every requirement (so the winner is on it)
     ok_idx = [i for i, r in enumerate(ranked) if status(r, space) == 'ok']
     pareto_idx = [ok_idx[j] for j in pareto_indices([ranked[i] for i in ok_idx])]
