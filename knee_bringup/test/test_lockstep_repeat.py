@@ -1,0 +1,30 @@
+"""The lock-step fast graph does not stall (issue 11 section 3): the whole graph, started 20 times.
+
+``bench/bench_graph.py`` once showed one 5 s lock-step timeout in every run (a frame whose answer
+never came, so the mocap node waited ``lockstep_timeout_s`` and went on).  Here ``knee launch``
+runs the real graph (four processes, real DDS) 20 times in fast mode, each started from scratch
+(a stall of the start-up or of any frame would show), and every run must report ``lock-step: 0
+answers timed out`` and replay every frame.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+RUNS = 20
+#: frames of the bundled walk (PROVENANCE.md)
+FRAMES = 293
+
+
+def test_the_fast_graph_runs_twenty_times_without_a_lockstep_timeout(tmp_path: Path) -> None:
+    for i in range(RUNS):
+        out = tmp_path / f'run{i}'
+        res = subprocess.run([sys.executable, '-m', 'knee_bringup.cli', 'launch', '--mode',
+                              'healthy', '--out', str(out)], capture_output=True, text=True,
+                             timeout=300, cwd=tmp_path)
+        log = res.stdout + res.stderr
+        assert res.returncode == 0, log[-3000:]
+        assert f'end of recording: {FRAMES} frames published; lock-step: 0 answers timed out' \
+            in log, (i, log[-3000:])
+        assert 'no answer on' not in log, (i, log[-3000:])
