@@ -13,12 +13,26 @@ subcommand's imports included, is one line ``knee NAME: interrupted`` and status
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import signal
+import _signal  # the C module (no Python code to import): the handlers go in before anything
 import sys
-from collections.abc import Sequence
-from types import FrameType
+
+#: stop signals that came before :func:`main` took over (the command's own imports).
+_EARLY: list[int] = []
+
+
+def _early_stop(signum: int, frame: object) -> None:
+    _EARLY.append(signum)
+
+
+if __name__ == '__main__' or sys.argv[0].endswith('knee'):       # run as the knee command
+    for _sig in (_signal.SIGINT, _signal.SIGTERM):
+        _signal.signal(_sig, _early_stop)
+
+import argparse  # noqa: E402  (after the handlers: a Ctrl-C during these imports is one line too)
+import importlib  # noqa: E402
+import signal  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from types import FrameType  # noqa: E402
 
 #: subcommand -> module implementing it (imported only when the subcommand runs).
 SUBCOMMANDS: dict[str, str] = {
@@ -49,15 +63,21 @@ SUMMARIES: dict[str, str] = {
 }
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM (a subclass, so that CPython, seeing a plain ``KeyboardInterrupt`` pass
+    through an extension module's code, does not end the process by SIGINT after the command has
+    handled it: the exit status stays 130 / 143)."""
+
+
 class _StopSignal:
-    """SIGTERM handler: interrupts like Ctrl-C (exit status 128 + the signal)."""
+    """SIGINT / SIGTERM handler: interrupts (exit status 128 + the signal)."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
         self.signum = signum
-        raise KeyboardInterrupt
+        raise Interrupted
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,11 +106,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     name = argv[0]
     stop = _StopSignal()
+    # Ctrl-C and SIGTERM from the first moment (the subcommand's import included); a subcommand
+    # that handles the signals itself (knee launch, replay) installs its own while it runs
+    taken = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler, _early_stop):
+            taken[sig] = signal.signal(sig, stop)
     try:
-        # SIGTERM as Ctrl-C from the first moment (the subcommand's import included); a
-        # subcommand that handles the signals itself (knee launch, replay) installs its own
-        if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
-            signal.signal(signal.SIGTERM, stop)
+        if _EARLY:
+            stop.signum = _EARLY[0]
+            raise Interrupted
         module = importlib.import_module(SUBCOMMANDS[name])
         sub = argparse.ArgumentParser(prog=f'knee {name}', description=module.HELP)
         module.add_arguments(sub)
@@ -106,6 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f'knee {name}: error: {msg}', file=sys.stderr)
         return 2
+    finally:
+        for sig, handler in taken.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == '__main__':

@@ -143,9 +143,23 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
     if mode == 'orthosis':
         from knee_model.orthosis import load_orthosis_params
         load_orthosis_params(model_path)
+    check_recording(input_path, side, recording_subject(subj))
+
+
+def check_recording(input_path: Path, side: str, subject: Mapping[str, Any] | None = None) -> None:
+    """The recording loads as the mocap node reads it: an accelerometer log as such (its IMU
+    stream, ``--measurement imu``), any other file as ``knee simulate`` reads it (markers to knee
+    angles, with the subject's measurements), which must hold the knee of ``side``."""
+    from knee_mocap.accel import read_accelerometer_log, sniff_accelerometer_log
+    with open(input_path, 'rb') as fh:
+        head = fh.read(4096)
+    if sniff_accelerometer_log(head.decode('utf-8', errors='replace')):
+        from knee_mocap.virtual_imu import imu_knee_angles
+        imu_knee_angles(read_accelerometer_log(input_path), default_side=side)
+        return
     from knee_mocap.angles import compute_knee_angles
     from knee_mocap.recording import load_recording
-    angles = compute_knee_angles(load_recording(input_path), **recording_subject(subj))
+    angles = compute_knee_angles(load_recording(input_path), **dict(subject or {}))
     if side not in angles.sides:
         raise ValueError(f'{input_path}: side {side!r} not in the recording (found '
                          f'{", ".join(angles.sides) or "none"})')

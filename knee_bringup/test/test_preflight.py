@@ -214,16 +214,18 @@ def _read_until(proc: subprocess.Popen[str], marker: str) -> list[str]:
     raise AssertionError(f'{marker!r} never came:\n' + '\n'.join(lines))
 
 
-#: moments of the start-up: the imports, each node's start, a node's first line, readiness
-MOMENTS = ('imports', '[launch] ROS domain', '[recorder]', '[controller]', 'starting the replay')
+#: moments of the start-up: the command's imports (0.1 s, 0.3 s after it started), the checks,
+#: each node's start, a node's first line, readiness
+MOMENTS = ('0.1 s', '0.3 s', '1.0 s', '[launch] ROS domain', '[recorder]', '[controller]',
+           'starting the replay')
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 @pytest.mark.parametrize('moment', MOMENTS)
 def test_a_stop_during_start_up_is_no_traceback(tmp_path: Path, sig: int, moment: str) -> None:
     proc = _start_launch(tmp_path)
-    if moment == 'imports':
-        time.sleep(0.3)             # not a limit: the moment the knee command imports its modules
+    if moment.endswith(' s'):
+        time.sleep(float(moment[:-2]))      # not a limit: a moment of the command's imports
         lines = []
     else:
         lines = _read_until(proc, moment)
@@ -240,3 +242,23 @@ def test_a_stop_during_start_up_is_no_traceback(tmp_path: Path, sig: int, moment
         time.sleep(0.1)
     assert not [p for p in tree if psutil.pid_exists(p)
                 and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+
+
+def test_an_accelerometer_log_is_checked_as_the_mocap_node_reads_it(tmp_path: Path) -> None:
+    """`knee launch --measurement imu --input LOG`: a log with a thigh and a shank sensor passes
+    (the mocap node replays its IMU stream); one without the pair is refused in one line."""
+    from knee_bringup.preflight import check_recording
+    from knee_mocap.accel import write_accelerometer_log
+    from knee_mocap.recording import load_recording
+    from knee_mocap.virtual_imu import virtual_accelerometer_log
+    log = virtual_accelerometer_log(load_recording(bundled_input()), sides=('left',))
+    assert log.counts is not None
+    good = write_accelerometer_log(tmp_path / 'imu.csv', log.time_s, log.counts, unit='counts',
+                                   rate_hz=log.rate_hz, params=log.params)
+    check_recording(good, 'left')
+    shank = {k: v for k, v in log.counts.items() if k.endswith('shank')}
+    bad = write_accelerometer_log(tmp_path / 'shank_only.csv', log.time_s, shank, unit='counts',
+                                  rate_hz=log.rate_hz, params=log.params)
+    with pytest.raises(ValueError, match='no thigh/shank accelerometer pair') as exc:
+        check_recording(bad, 'left')
+    assert str(bad) in str(exc.value) and '\n' not in str(exc.value)
