@@ -8,7 +8,10 @@ controller status per state, states on every 10 ms tick from the first frame on,
 the recording, and the knee flexion must equal the offline run's sample by sample (issue 5
 section 4: within 0.5 deg RMSE, in both modes; lock-step gives far less, docs/graph.md has the
 numbers: both paths start the supervisor at the plant's static set-point, step at the same
-integer-ns times and integrate with the same C plant step).
+integer-ns times and integrate with the same C plant step).  With ``--stance`` (issue 9 section
+1) as well: the model node takes the foot's load from ``/mocap/<side>/ankle_wrench`` and the hip's
+motion from the Vicon rows, the controller previews the recording's kinetics, and the graph
+still equals ``knee simulate --stance`` sample by sample, with the stance loads in its plant.
 
 Uses the ROS_DOMAIN_ID of the environment (the test runner sets one per run).
 """
@@ -36,6 +39,10 @@ from knee_orthosis_ctrl.params import load_controller_params
 MAX_RMSE_DEG = 0.5
 #: frames of the bundled vicon-pig-walk trial (100 Hz, knee_mocap/data; PROVENANCE.md)
 FRAMES = 293
+#: its subject's weight (PROCESSING Bodymass 74 kg), N
+BODY_WEIGHT_N = 74.0 * 9.80665
+#: frames with the left foot's load known (the mocap node's /mocap/left/ankle_wrench)
+LEFT_ANKLE_WRENCHES = 265
 
 
 def _series(path: Path) -> dict[str, np.ndarray]:
@@ -55,21 +62,23 @@ def _stamp_ns(msg: object) -> int:
     return st.sec * 1_000_000_000 + st.nanosec
 
 
-@pytest.fixture(scope='module', params=['healthy', 'orthosis'])
-def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str]]:
-    mode = request.param
-    base = tmp_path_factory.mktemp(f'graph-{mode}')
+@pytest.fixture(scope='module', params=['healthy', 'orthosis', 'healthy-stance',
+                                        'orthosis-stance'])
+def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str], bool]:
+    mode, _, variant = request.param.partition('-')
+    stance = variant == 'stance'
+    base = tmp_path_factory.mktemp(f'graph-{request.param}')
     # offline first: it builds the C plant step and MPC into the on-disk cache synchronously, so
     # the model node (which swaps in its C step from a background build) integrates with the same
     # machine code from the first period on (the VM's last bits differ; docs/graph.md)
-    simulate(mode, bundled_input(), base / 'simulate', side='left')
+    simulate(mode, bundled_input(), base / 'simulate', side='left', stance=stance)
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # two graphs at once on this machine (issue 15): each must be its own island, equal to
     # knee simulate; without isolation they took each other's messages
     procs = [subprocess.Popen(
         [sys.executable, '-m', 'knee_bringup.launcher', '--mode', mode, '--side', 'left',
-         '--out', str(base / name)],
+         '--out', str(base / name)] + (['--stance'] if stance else []),
         env=env, cwd=base, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         for name in ('launch', 'launch-twin')]
     logs = [p.communicate(timeout=300)[0] for p in procs]
@@ -78,13 +87,14 @@ def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str]]:
     domains = [json.loads((base / n / 'summary.json').read_text())['ros_network']['domain_id']
                for n in ('launch', 'launch-twin')]
     assert domains[0] != domains[1] and int(os.environ.get('ROS_DOMAIN_ID', '0')) not in domains
-    return mode, base / 'launch', base / 'simulate', dict(zip(('launch', 'launch-twin'), logs))
+    return (mode, base / 'launch', base / 'simulate', dict(zip(('launch', 'launch-twin'), logs)),
+            stance)
 
 
 @pytest.mark.parametrize('name', ['launch', 'launch-twin'])
 def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None:
     """Each of the two simultaneous runs holds its own frames only (293, not 586)."""
-    mode, launch, _, logs = runs
+    mode, launch, _, logs, stance = runs
     launch = launch.parent / name
     store = jazzy_typestore()
     msgs: dict[str, list] = {}
@@ -104,6 +114,9 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
     assert np.array_equal(np.array(sorted(_stamp_ns(s) for s in status)), t_state)
     if mode == 'orthosis':
         assert len(msgs['/orthosis/joint_states']) == t_state.size
+    # the foot's load the model node takes with --stance (published either way)
+    assert len(msgs['/mocap/left/ankle_wrench']) == LEFT_ANKLE_WRENCHES
+    assert all(w.header.frame_id == 'left_shank' for w in msgs['/mocap/left/ankle_wrench'])
     # the same values on the command topic and in the status that reports them
     sent = np.array([c.data for c in commands])
     reported = np.array([float({kv.key: kv.value for kv in s.status[0].values}['command_m'])
@@ -123,7 +136,7 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
 
 @pytest.mark.parametrize('name', ['launch', 'launch-twin'])
 def test_graph_equals_simulate(runs, name: str) -> None:
-    mode, launch, offline, _ = runs
+    mode, launch, offline, _, stance = runs
     launch = launch.parent / name
     g, s = _series(launch / 'timeseries.csv'), _series(offline / 'timeseries.csv')
     kg, ks = np.round(g['time_s'] * 1e3).astype(int), np.round(s['time_s'] * 1e3).astype(int)
@@ -131,8 +144,8 @@ def test_graph_equals_simulate(runs, name: str) -> None:
     assert common.size == ks.size                 # every offline step has its graph twin
     diff = g['knee_flexion_deg'][ig] - s['knee_flexion_deg'][is_]
     rmse = float(np.sqrt(np.mean(diff ** 2)))
-    print(f'{mode}: graph vs simulate knee flexion RMSE {rmse:.5f} deg, '
-          f'max {np.max(np.abs(diff)):.5f} deg over {common.size} samples')
+    print(f'{mode}{" stance" if stance else ""}: graph vs simulate knee flexion RMSE '
+          f'{rmse:.5f} deg, max {np.max(np.abs(diff)):.5f} deg over {common.size} samples')
     assert rmse < MAX_RMSE_DEG
     # the recorded (measured) angle is the same recording in both
     assert np.allclose(g['recorded_knee_flexion_deg'][ig], s['recorded_knee_flexion_deg'][is_],
@@ -156,8 +169,33 @@ def test_graph_equals_simulate(runs, name: str) -> None:
     assert summary['faults'] == offline_summary['faults'] == []
 
 
+def _loading_response_contact_bw(run: Path, cycles: list) -> list[float]:
+    """The tibiofemoral contact's peak over 0-20 % of each cycle (loading response), in body
+    weights."""
+    s = _series(run / 'timeseries.csv')
+    return [float(s['contact_force_n'][(s['time_s'] >= a) & (s['time_s'] < a + 0.2 * (b - a))].max())
+            / BODY_WEIGHT_N for a, b in cycles]
+
+
+@pytest.mark.parametrize('name', ['launch', 'launch-twin'])
+def test_stance_loads_reach_the_graphs_plant(runs, name: str) -> None:
+    """--stance: the model node's plant carries the foot's load as knee simulate --stance's
+    does: in loading response the healthy knee's contact is over 2 body weights (thigh only:
+    under 1 BW), the orthosis knee's over 1.2 BW (thigh only: about 0), equal in both."""
+    mode, launch, offline, _, stance = runs
+    cycles = json.loads((offline / 'summary.json').read_text())['cycle_windows_s']
+    graph = _loading_response_contact_bw(launch.parent / name, cycles)
+    assert len(graph) == 2
+    assert graph == pytest.approx(_loading_response_contact_bw(offline, cycles), rel=1e-6)
+    floor = 2.0 if mode == 'healthy' else 1.2
+    if stance:
+        assert min(graph) > floor, graph
+    else:
+        assert max(graph) < 1.0, graph
+
+
 def test_model_status_is_published_and_recorded(runs) -> None:
-    _, launch, _, _ = runs
+    _, launch, _, _, _ = runs
     store = jazzy_typestore()
     status = [store.deserialize_cdr(m.data, m.msgtype)
               for m in read_messages(launch / 'bag', topics=[MODEL_STATUS_TOPIC])]

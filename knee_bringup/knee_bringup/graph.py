@@ -88,9 +88,11 @@ MODEL_PARAM_FILES: dict[str, tuple[tuple[str, str], ...]] = {
 
 @dataclass(frozen=True)
 class Arg:
-    """A parameter value taken from a launch argument / command-line option ``name``."""
+    """A parameter value taken from a launch argument / command-line option ``name``;
+    ``default``: the value :func:`resolve` takes when it is not given (None: it must be)."""
 
     name: str
+    default: Union[bool, int, float, str, None] = None
 
 
 ParamValue = Union[bool, int, float, str, Arg, list[str]]
@@ -166,10 +168,13 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             key='model', package='knee_model', executable='model_node', name='model_node',
             param_files=MODEL_PARAM_FILES[mode],
             parameters={'use_sim_time': True, 'mode': mode, 'side': Arg('side'),
-                        'lockstep': Arg('lockstep'), 'publish_rate_hz': float(ctrl.rate_hz),
+                        'lockstep': Arg('lockstep'), 'stance': Arg('stance', False),
+                        'publish_rate_hz': float(ctrl.rate_hz),
                         'initial_flexion_min_rad': float(ctrl.rom_min_rad),
                         'initial_flexion_max_rad': float(ctrl.rom_max_rad)},
-            # the femur moves with the measured thigh (<side>_thigh_inclination)
+            # the femur moves with the measured thigh (<side>_thigh_inclination); with stance
+            # also with the hip (<side>_hip_x/_hip_y) and the foot's load
+            # (/mocap/<side>/ankle_wrench, subscribed then only: not a readiness endpoint)
             publishes=state_topics + (MODEL_STATUS_TOPIC,),
             subscribes=(command, MEASUREMENT_TOPIC['vicon'])),
         NodeSpec(
@@ -178,7 +183,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             param_files=(('knee_orthosis_ctrl', 'config/controller.yaml'),),
             parameters={'use_sim_time': True, 'mode': mode, 'side': Arg('side'),
                         'lockstep': Arg('lockstep'), 'reference_file': Arg('reference_file'),
-                        'reference_repeat': Arg('repeat')},
+                        'reference_repeat': Arg('repeat'), 'stance': Arg('stance', False)},
             remappings=controller_remap,
             # knee_orthosis_ctrl/controller_node.py logs this once the MPC is built; before it,
             # the controller drops the measurements it gets
@@ -229,6 +234,10 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
     'bag_format': ('str', 'mcap', 'rosbag2 storage: mcap | sqlite3'),
     'measurement': ('str', 'vicon', 'stream the controller follows: vicon | imu'),
     'side': ('str', 'left', 'knee of the recording to simulate: left | right'),
+    'stance': ('bool', 'false', "the foot's load at the ankle and the hip's motion in the plant and "
+               "the MPC's preview (issue 9; as knee simulate --stance): the model node reads "
+               '/mocap/<side>/ankle_wrench and the hip rows, the controller the input\'s '
+               'kinetics'),
     'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
     'wait_for_subscribers': ('int', str(measurement_subscribers(build_graph('healthy'))),
                              'mocap starts once this many subscribers match its Vicon stream'),
@@ -242,10 +251,13 @@ def resolve(specs: Sequence[NodeSpec], values: Mapping[str, ParamValue]) -> list
         params: dict[str, ParamValue] = {}
         for key, value in spec.parameters.items():
             if isinstance(value, Arg):
-                if value.name not in values:
+                if value.name in values:
+                    value = values[value.name]
+                elif value.default is not None:
+                    value = value.default
+                else:
                     raise KeyError(f'node {spec.name}: parameter {key} needs a value for '
                                    f'{value.name!r}')
-                value = values[value.name]
             params[key] = value
         out.append(replace(spec, parameters=params))
     return out

@@ -120,6 +120,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='rosbag2 storage (default mcap)')
     parser.add_argument('--side', choices=('left', 'right'), default='left',
                         help='knee of the recording to simulate')
+    parser.add_argument('--stance', action='store_true',
+                        help="the foot's load at the ankle and the hip's motion in the plant and "
+                             "the MPC's preview, as knee simulate --stance (issue 9): the model "
+                             'node takes them from the mocap node, the controller previews the '
+                             "input's kinetics; the recording needs force plates for --side")
     parser.add_argument('--markers', action='store_true',
                         help='also start the RViz visualizer (MarkerArray on /knee/markers)')
     parser.add_argument('--measurement', choices=MEASUREMENTS, default='vicon',
@@ -231,7 +236,8 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
               'fast_rate_hz': float(args.fast_rate_hz), 'repeat': repeat,
               'wait_for_subscribers': waiting,
               'bag_path': str(bag), 'bag_format': args.bag_format,
-              'side': args.side, 'mode': args.mode, 'measurement': args.measurement}
+              'side': args.side, 'mode': args.mode, 'measurement': args.measurement,
+              'stance': bool(getattr(args, 'stance', False))}
     specs = tuple(resolve(graph, values))
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,

@@ -18,6 +18,17 @@ Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
   the thigh samples stamped up to the period's start, as ``knee simulate`` does, and publishes
   the state at its end.
 
+``stance: true`` (``knee launch --stance``, issue 9): the knee has no foot of its own
+(``knee_model.dynamics.without_foot``) and :class:`knee_model.plant.StanceInput` builds every
+input from a frame: the thigh as above, the hip's acceleration from the ``<side>_hip_x`` /
+``<side>_hip_y`` velocity rows (backward difference; none: the hip still) and the foot's load
+from ``/mocap/<side>/ankle_wrench`` (geometry_msgs/WrenchStamped in ``<side>_shank``: force x
+anterior, force y proximal, torque z about the flexion axis; another frame id is rejected) of the
+same stamp.  A frame's load is that frame's only: a frame without a wrench (the mocap node
+publishes none where the load is unknown) is unloaded.  In lock-step a period waits for its
+frame's wrench up to ``ankle_wrench_wait_s`` of wall time after the frame arrived (the mocap node
+publishes it right after the frame's joint states), then takes the frame as unloaded.
+
 A NaN, infinite or out-of-range command is rejected with a throttled warning and the last valid
 one is kept.  Every :class:`knee_model.params.KneeParams` field is a ROS parameter too (same
 name, descriptor with its range), so a ``model_node: ros__parameters:`` YAML configures both.
@@ -26,10 +37,12 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from knee_model.params import PARAMETER_SPECS, default_params, params_from_mapping
-from knee_model.plant import KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, Plant, ThighInput, joint_rows
+from knee_model.plant import (KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant,
+                              StanceInput, ThighInput, joint_rows)
 
 NODE_NAME = 'model_node'
 KNEE_TOPIC = '/knee/joint_states'
@@ -37,6 +50,9 @@ ORTHOSIS_TOPIC = '/orthosis/joint_states'
 VICON_TOPIC = '/mocap/vicon/joint_states'
 QUAD_CMD_TOPIC = '/knee/quadriceps_length_cmd'
 SCREW_CMD_TOPIC = '/orthosis/screw_length_cmd'
+#: the foot's load on the shank at the ankle centre (knee_mocap's mocap node, from the
+#: recording's kinetics; frame ``<side>_shank``), read with ``stance: true``.
+ANKLE_WRENCH_TOPIC = '/mocap/{side}/ankle_wrench'
 #: addition to the contract (docs/graph.md): the plant's validity (knee_model.validity), a
 #: diagnostic_msgs/DiagnosticArray stamped with plant time, published when the count of invalid
 #: samples changes and at least once per second of plant time; keys in MODEL_STATUS_KEYS.
@@ -63,6 +79,12 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, Any]] = {
     'max_catch_up_periods': (50, 'timer mode: most publish periods integrated per callback (clock jumps)',
                              (1, 100000)),
     'compile_plant': (True, 'compile the plant step to C (cached; VM until the build is ready)', None),
+    'stance': (False, "the foot's load (/mocap/<side>/ankle_wrench) and the hip's motion (<side>_hip_x, "
+               '<side>_hip_y velocity) move the knee too, which then has no foot of its own '
+               '(issue 9; knee simulate --stance)', None),
+    'ankle_wrench_wait_s': (0.05, "lockstep + stance: wall time a frame waits for its ankle wrench after "
+                            'its joint states before it counts as unloaded (none is published where '
+                            'the load is unknown), s', (0.0, 10.0)),
 }
 
 
@@ -105,10 +127,26 @@ def make_node_class() -> type:
             if side not in SIDES:
                 raise ValueError(f"parameter 'side': '{side}' not one of {', '.join(SIDES)}")
             params = params_from_mapping({n: gp(n) for n in PARAMETER_SPECS}, 'model_node parameters', base)
+            self.stance = bool(gp('stance'))
+            if self.stance:
+                # the ankle wrench holds the foot's weight and inertia (docs/model.md)
+                from knee_model.dynamics import without_foot
+                params = without_foot(params)
             self.mode, self.side = mode, side
             self.plant = Plant(params, mode, float(gp('integration_rate_hz')), float(gp('publish_rate_hz')),
                                float(gp('initial_flexion_rad')), compile_c=bool(gp('compile_plant')))
-            self.thigh = ThighInput(float(gp('thigh_filter_cutoff_hz')), float(gp('thigh_stream_rate_hz')))
+            cutoff, stream_hz = float(gp('thigh_filter_cutoff_hz')), float(gp('thigh_stream_rate_hz'))
+            #: the plant's exogenous inputs from the stream: the thigh only, or with stance the
+            #: hip and the ankle wrench too (the same classes knee simulate feeds)
+            self.inputs: ThighInput | StanceInput = (StanceInput(cutoff, stream_hz) if self.stance
+                                                     else ThighInput(cutoff, stream_hz))
+            self._hip_names = (f'{side}_hip_x', f'{side}_hip_y')
+            self._wrench_frame = f'{side}_shank'
+            self._wrenches: dict[int, AnkleWrench] = {}     # stamp ns -> the frame's ankle wrench
+            self._wrench_wait_s = float(gp('ankle_wrench_wait_s'))
+            self.ankle_wrenches = 0                           # accepted
+            self.frames_unloaded = 0                          # frames fed with no wrench
+            self._warned_no_hip = False
             self._thigh_name = f'{side}_thigh_inclination'
             self.pub_knee = self.create_publisher(JointState, KNEE_TOPIC, 10)
             self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if mode == 'orthosis' else None
@@ -119,6 +157,10 @@ def make_node_class() -> type:
             # lock-step: a lost frame would stall the chain (the mocap publisher is RELIABLE)
             vicon_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) \
                 if bool(gp('lockstep')) else qos_profile_sensor_data
+            self._wrench_topic = ANKLE_WRENCH_TOPIC.format(side=side)
+            if self.stance:
+                from geometry_msgs.msg import WrenchStamped
+                self.create_subscription(WrenchStamped, self._wrench_topic, self._on_wrench, vicon_qos)
             self.create_subscription(JointState, VICON_TOPIC, self._on_vicon, vicon_qos)
             self.commands_rejected = 0
             self.lockstep = bool(gp('lockstep'))
@@ -127,7 +169,9 @@ def make_node_class() -> type:
             self._period_ns = int(round(self.plant.substeps * self.plant.dt_s * 1e9))
             self._t0_ns: int | None = None      # plant time 0 on the node clock
             self._periods = 0                    # publish periods integrated since then
-            self._frames: list[tuple[int, float, float | None]] = []   # lockstep: (stamp ns, angle, rate)
+            # lockstep: (stamp ns, angle, rate, hip velocity, wall time received)
+            self._frames: list[tuple[int, float, float | None, tuple[float, float] | None, float]] = []
+            self._wait_timer: Any = None       # lockstep + stance: retries a frame awaiting its wrench
             self._command_pending = False
             self.timer = None
             if not self.lockstep:
@@ -135,7 +179,9 @@ def make_node_class() -> type:
             self.get_logger().info(
                 f'{mode} mode, {self.plant.substeps} RK4 steps of {self.plant.dt_s * 1e3:.3f} ms per '
                 f'publish, input {cmd_topic} in [{self.plant.u_min:.4f}, {self.plant.u_max:.4f}] m, femur '
-                f'from {VICON_TOPIC} {self._thigh_name}')
+                f'from {VICON_TOPIC} {self._thigh_name}'
+                + (f"; stance: hip {'/'.join(self._hip_names)} velocity, foot's load {self._wrench_topic}, "
+                   'knee without its foot' if self.stance else ''))
 
         def _on_command(self, msg: Float64) -> None:
             check = self.plant.set_command(msg.data)
@@ -152,16 +198,55 @@ def make_node_class() -> type:
             return int(self._t0_ns) + self._periods * self._period_ns
 
         def _lockstep_advance(self) -> None:
-            """Integrate one period once its command and the frame at its start are in."""
+            """Integrate one period once its command and the frame at its start are in (with
+            stance: and that frame's ankle wrench, or ``ankle_wrench_wait_s`` without one)."""
             start = self._plant_stamp_ns()
             if not self._command_pending or not self._frames or self._frames[-1][0] < start:
                 return
+            if self.stance and not self._wrenches_settled(start):
+                return
             while self._frames and self._frames[0][0] <= start:
-                t_ns, angle, rate = self._frames.pop(0)
-                if self.thigh.update(t_ns * 1e-9, angle, rate):
-                    self.plant.set_inputs(self.thigh.values)
+                t_ns, angle, rate, hip, _ = self._frames.pop(0)
+                self._feed(t_ns, angle, rate, hip)
             self._command_pending = False
             self._step_and_publish(1)
+
+        def _wrenches_settled(self, start_ns: int) -> bool:
+            """Every frame up to ``start_ns`` has its ankle wrench, or was received
+            ``ankle_wrench_wait_s`` ago (the mocap node publishes a frame's wrench right after
+            its joint states, none where the load is unknown); else retry on a wall-clock timer."""
+            now = time.monotonic()
+            waiting = [f for f in self._frames if f[0] <= start_ns and f[0] not in self._wrenches
+                       and now - f[4] < self._wrench_wait_s]
+            if not waiting:
+                if self._wait_timer is not None:
+                    self._wait_timer.cancel()
+                return True
+            if self._wait_timer is None:
+                from rclpy.clock import Clock, ClockType
+                period = max(1e-3, min(5e-3, self._wrench_wait_s / 10.0))
+                # wall (steady) time: the sim clock stands still until the next frame
+                self._wait_timer = self.create_timer(period, self._lockstep_advance,
+                                                     clock=Clock(clock_type=ClockType.STEADY_TIME))
+            elif self._wait_timer.is_canceled():
+                self._wait_timer.reset()
+            return False
+
+        def _feed(self, t_ns: int, angle: float, rate: float | None,
+                  hip: tuple[float, float] | None) -> bool:
+            """One frame into the plant's inputs (with stance: its ankle wrench if one came);
+            False if its thigh sample is rejected (not finite, out of order)."""
+            if isinstance(self.inputs, StanceInput):
+                ankle = self._wrenches.pop(t_ns, None)
+                for old in [k for k in self._wrenches if k < t_ns]:
+                    del self._wrenches[old]        # a wrench whose frame never came
+                self.frames_unloaded += ankle is None
+                ok = self.inputs.update(t_ns * 1e-9, angle, rate, hip, ankle)
+            else:
+                ok = self.inputs.update(t_ns * 1e-9, angle, rate)
+            if ok:
+                self.plant.set_inputs(self.inputs.values)
+            return ok
 
         def _lockstep_first_frame(self, msg: JointState, t_ns: int) -> None:
             try:
@@ -178,6 +263,42 @@ def make_node_class() -> type:
             self.get_logger().info(f'lockstep: plant at rest at {math.degrees(q0):.2f} deg at t = {t_ns * 1e-9:.3f} s')
             self._publish_state(self.plant.outputs)
 
+        def _hip_velocity(self, msg: JointState) -> tuple[float, float] | None:
+            """The frame's hip centre velocity (``<side>_hip_x``, ``_hip_y`` rows), or None."""
+            names = list(msg.name)
+            try:
+                ix, iy = (names.index(n) for n in self._hip_names)
+                return float(msg.velocity[ix]), float(msg.velocity[iy])
+            except (ValueError, IndexError):
+                if not self._warned_no_hip:
+                    self._warned_no_hip = True
+                    self.get_logger().warn(f'stance: no {"/".join(self._hip_names)} velocity in '
+                                           f'{VICON_TOPIC}: the hip is held still')
+                return None
+
+        def _on_wrench(self, msg: Any) -> None:
+            """``/mocap/<side>/ankle_wrench``: the load of the frame with the same stamp."""
+            w = msg.wrench
+            ankle = AnkleWrench((float(w.force.x), float(w.force.y), float(w.force.z)),
+                                (float(w.torque.x), float(w.torque.y), float(w.torque.z)))
+            if msg.header.frame_id != self._wrench_frame or not all(
+                    math.isfinite(v) for v in ankle.load().values()):
+                self.get_logger().warn(
+                    f'rejected {self._wrench_topic} message (frame {msg.header.frame_id!r}, expected '
+                    f'{self._wrench_frame!r}, or not finite)', throttle_duration_sec=1.0)
+                return
+            t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self.ankle_wrenches += 1
+            if not self.lockstep and isinstance(self.inputs, StanceInput) and \
+                    self.inputs.set_ankle(t_ns * 1e-9, ankle):
+                self.plant.set_inputs(self.inputs.values)      # after its frame's joint states
+                return
+            self._wrenches[t_ns] = ankle
+            if len(self._wrenches) > 1000:                      # frames that never come
+                del self._wrenches[min(self._wrenches)]
+            if self.lockstep and self._t0_ns is not None:
+                self._lockstep_advance()
+
         def _on_vicon(self, msg: JointState) -> None:
             try:
                 i = list(msg.name).index(self._thigh_name)
@@ -185,24 +306,22 @@ def make_node_class() -> type:
                 rate = float(msg.velocity[i]) if len(msg.velocity) > i else None
             except (ValueError, IndexError):
                 return
+            hip = self._hip_velocity(msg) if self.stance else None
             t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            t = t_ns * 1e-9
             if self.lockstep:
                 if not (math.isfinite(angle) and (rate is None or math.isfinite(rate))) or (
                         self._frames and t_ns <= self._frames[-1][0]):
                     self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                            throttle_duration_sec=1.0)
                     return
-                self._frames.append((t_ns, angle, rate))
+                self._frames.append((t_ns, angle, rate, hip, time.monotonic()))
                 if self._t0_ns is None:
                     self._lockstep_first_frame(msg, t_ns)
                 self._lockstep_advance()
                 return
-            if not self.thigh.update(t, angle, rate):
+            if not self._feed(t_ns, angle, rate, hip):
                 self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                        throttle_duration_sec=1.0)
-                return
-            self.plant.set_inputs(self.thigh.values)
 
         def _publish(self, pub: Any, rows: Any, out: dict[str, float], stamp: Any) -> None:
             names, pos, vel, eff = joint_rows(out, rows)

@@ -117,6 +117,160 @@ class ThighInput:
         self.w = inputs.vector(self.values, 'thigh input')
 
 
+def stamp_s(t_s: float) -> float:
+    """A frame time in s as a node reads it back from the integer-ns stamp the mocap node gives
+    it (``round(t * 1e9)`` ns, then ``ns * 1e-9``): every derivation of a recorded signal
+    (:class:`HipInput`) runs on these times, online and offline alike."""
+    return int(round(float(t_s) * 1e9)) * 1e-9
+
+
+class HipInput:
+    """The hip centre's acceleration in the lab sagittal plane (``hip_acc_x_m_s2``,
+    ``hip_acc_y_m_s2``) from the hip centre velocities the mocap node publishes
+    (``/mocap/vicon/joint_states`` rows ``<side>_hip_x`` / ``<side>_hip_y``, velocity m/s): the
+    backward difference of the velocity over the stamps, 0 at the first sample.  The one rule of
+    the hip acceleration: the model node (:class:`StanceInput`), ``knee simulate --stance``'s
+    plant (the same class, fed what the mocap node publishes) and the MPC's preview
+    (:meth:`series`, the same rule over a whole recording) all take it from here."""
+
+    def __init__(self) -> None:
+        self._last: tuple[float, float, float] | None = None     # t, vx, vy
+        self.acc: tuple[float, float] = (0.0, 0.0)
+
+    def update(self, t_s: float, vx_m_s: float, vy_m_s: float) -> bool:
+        """Feed one sample; False (and the last value kept) if not finite or not after the
+        last one."""
+        if not (math.isfinite(t_s) and math.isfinite(vx_m_s) and math.isfinite(vy_m_s)):
+            return False
+        if self._last is None:
+            self._last = (t_s, float(vx_m_s), float(vy_m_s))
+            self.acc = (0.0, 0.0)
+            return True
+        t0, vx0, vy0 = self._last
+        dt = t_s - t0
+        if dt <= 0.0:
+            return False
+        ax, ay = (float(vx_m_s) - vx0) / dt, (float(vy_m_s) - vy0) / dt
+        if not (math.isfinite(ax) and math.isfinite(ay)):
+            return False
+        self._last = (t_s, float(vx_m_s), float(vy_m_s))
+        self.acc = (ax, ay)
+        return True
+
+    @classmethod
+    def series(cls, time_s: Any, velocity_m_s: Any) -> np.ndarray:
+        """``(n, 2)`` hip accelerations of a recording's frames (times ``time_s``, velocities
+        ``(n, 2)``) as the model node derives them from the frames the mocap node publishes
+        (:func:`stamp_s` times); a frame whose velocity is not finite is not published, and keeps
+        the last value."""
+        hip = cls()
+        vel = np.asarray(velocity_m_s, dtype=float)
+        out = np.zeros((vel.shape[0], 2))
+        for i, (t, (vx, vy)) in enumerate(zip(np.asarray(time_s, dtype=float), vel)):
+            hip.update(stamp_s(t), float(vx), float(vy))
+            out[i] = hip.acc
+        return out
+
+
+#: the ankle wrench (geometry_msgs/Wrench in ``<side>_shank``: force x, y, z, N; torque x, y, z,
+#: N*m) -> the foot's load signals of knee_model.inputs (docs/contract.md: shank frame x
+#: anterior, y proximal, z to the right, the flexion axis): (signal, 'force' | 'torque', axis).
+ANKLE_WRENCH_AXES: tuple[tuple[str, str, int], ...] = (
+    ('ankle_force_anterior_n', 'force', 0),
+    ('ankle_force_proximal_n', 'force', 1),
+    ('ankle_moment_nm', 'torque', 2),
+)
+
+
+@dataclass(frozen=True)
+class AnkleWrench:
+    """The values of one ``/mocap/<side>/ankle_wrench`` message (frame ``<side>_shank``): the
+    load the foot puts on the shank at the ankle centre, force (N) and torque (N*m), x y z."""
+
+    force: tuple[float, float, float]
+    torque: tuple[float, float, float]
+
+    def load(self) -> dict[str, float]:
+        """The foot's load signals (:data:`ANKLE_WRENCH_AXES`); the planar knee leaves out the
+        force along the flexion axis and the moments about x and y."""
+        return {name: float((self.force if part == 'force' else self.torque)[axis])
+                for name, part, axis in ANKLE_WRENCH_AXES}
+
+    @classmethod
+    def of_load(cls, anterior_n: float, proximal_n: float, moment_nm: float) -> 'AnkleWrench':
+        """The message that carries the planar load (what ``knee simulate --stance`` feeds for a
+        frame: the recording's load in the shank frame, as the mocap node publishes it)."""
+        return cls((float(anterior_n), float(proximal_n), 0.0), (0.0, 0.0, float(moment_nm)))
+
+
+class StanceInput:
+    """Every exogenous input of :mod:`knee_model.inputs` from what the mocap node publishes for a
+    frame: the thigh inclination (:class:`ThighInput`), the hip centre velocity
+    (:class:`HipInput`: its backward difference) and the foot's load at the ankle
+    (:class:`AnkleWrench`, the ``/mocap/<side>/ankle_wrench`` message of the same stamp).
+    :attr:`values` (name -> value) and :attr:`w` (the vector).
+
+    The load belongs to its frame: a frame without an ankle wrench (swing with no force plate
+    data, a stance off the plates, the kinetics' edge frames: the mocap node publishes none
+    there) has zero load, and a wrench given after the frame's joint states
+    (:meth:`set_ankle`) counts only for that frame (same stamp).  A frame without hip rows
+    keeps the hip still (acceleration 0).
+
+    The model node (``stance: true``) and ``knee simulate --stance``
+    (``knee_orthosis_ctrl.closed_loop.ClosedLoop``) both build the plant's ``w`` with this
+    class from the same values, so the lock-step graph equals the offline run."""
+
+    def __init__(self, cutoff_hz: float = 8.0, rate_hz: float = 100.0):
+        self.thigh = ThighInput(cutoff_hz, rate_hz)
+        self.hip = HipInput()
+        self.frame_t_s: float | None = None
+        self._hip_acc = (0.0, 0.0)
+        self._load = {name: 0.0 for name, _, _ in ANKLE_WRENCH_AXES}
+        self.values: dict[str, float] = {}
+        self.w = inputs.zeros()
+        self._set()
+
+    def update(self, t_s: float, angle_rad: float, rate_rad_s: float | None = None,
+               hip_velocity_m_s: tuple[float, float] | None = None,
+               ankle: AnkleWrench | None = None) -> bool:
+        """Feed one frame (its joint-state values and, if there is one, its ankle wrench);
+        False if the thigh sample is rejected (then nothing changes)."""
+        if not self.thigh.update(t_s, angle_rad, rate_rad_s):
+            return False
+        self.frame_t_s = float(t_s)
+        if hip_velocity_m_s is None:
+            self._hip_acc = (0.0, 0.0)
+        elif self.hip.update(t_s, float(hip_velocity_m_s[0]), float(hip_velocity_m_s[1])):
+            self._hip_acc = self.hip.acc
+        self._load = {name: 0.0 for name, _, _ in ANKLE_WRENCH_AXES}
+        if ankle is not None:
+            self._take_load(ankle)
+        self._set()
+        return True
+
+    def set_ankle(self, t_s: float, ankle: AnkleWrench) -> bool:
+        """The ankle wrench of the current frame (stamp ``t_s``) arriving after its joint
+        states; False (ignored) when it is not the current frame's or not finite."""
+        if self.frame_t_s is None or t_s != self.frame_t_s or not self._take_load(ankle):
+            return False
+        self._set()
+        return True
+
+    def _take_load(self, ankle: AnkleWrench) -> bool:
+        load = ankle.load()
+        if not all(math.isfinite(v) for v in load.values()):
+            return False
+        self._load = load
+        return True
+
+    def _set(self) -> None:
+        values = dict(self.thigh.values)
+        values.update(zip(inputs.HIP_SIGNALS, self._hip_acc))
+        values.update(self._load)
+        self.values = values
+        self.w = inputs.vector(values, 'stance input')
+
+
 @dataclass
 class CommandCheck:
     """Result of a command: accepted or the reason it was rejected."""

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 import pytest
 
 import rclpy
@@ -285,6 +286,110 @@ def test_timer_mode_integrates_up_to_the_sim_clock() -> None:
         assert stamps[-1] == 1_200_000_000                      # caught up with the clock
         assert all(b > a for a, b in zip(stamps, stamps[1:]))
         assert model.plant.time_s == pytest.approx(0.2, abs=1e-12)
+        ex.shutdown()
+        model.destroy_node()
+        peer.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_stance_lockstep_takes_each_frames_ankle_wrench_and_hip_motion() -> None:
+    """stance (issue 9): the knee without its foot; each period's inputs are those of
+    knee_model.plant.StanceInput fed the frame's thigh and hip rows and the frame's
+    /mocap/left/ankle_wrench (as knee simulate --stance feeds it), whether the wrench comes
+    before the command or after it (the period waits for it); a wrench in another frame than
+    left_shank is rejected; a frame without one is unloaded once ankle_wrench_wait_s passed."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from knee_model.dynamics import without_foot
+    from knee_model.params import default_params
+    from knee_model.plant import AnkleWrench, Plant, StanceInput
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    try:
+        model, peer, ex = _model_and_peer(ctx, 'model_node_test_stance_peer', lockstep=True,
+                                          publish_rate_hz=100.0, side='left', stance=True,
+                                          ankle_wrench_wait_s=0.5)
+        assert model.plant.model.params.foot_mass_kg == 0.0
+        received: list[JointState] = []
+        peer.create_subscription(JointState, KNEE_TOPIC, received.append, 10)
+        cmd = peer.create_publisher(Float64, QUAD_CMD_TOPIC, 10)
+        vicon = peer.create_publisher(JointState, VICON_TOPIC, 10)
+        wrench = peer.create_publisher(WrenchStamped, '/mocap/left/ankle_wrench', 10)
+        for pub in (vicon, cmd, wrench):
+            _wait_for_match(ex, pub)
+        thigh = [(0.30, -0.5), (0.295, -0.6), (0.289, -0.7)]       # rad, rad/s at 0, 10, 20 ms
+        hip = [(1.20, 0.05), (1.21, 0.02), (1.19, -0.01)]           # m/s
+
+        def frame(k: int) -> JointState:
+            m = JointState()
+            m.header.stamp.nanosec = 10_000_000 * k
+            m.name = ['left_knee_flexion', 'left_thigh_inclination', 'left_hip_x', 'left_hip_y']
+            m.position = [math.radians(12.0), thigh[k][0], 0.1 * k, 0.9]
+            m.velocity = [0.0, thigh[k][1], hip[k][0], hip[k][1]]
+            return m
+
+        def load(k: int, frame_id: str = 'left_shank') -> tuple[WrenchStamped, AnkleWrench]:
+            m = WrenchStamped()
+            m.header.stamp.nanosec = 10_000_000 * k
+            m.header.frame_id = frame_id
+            f, tq = (30.0, 700.0 + 50.0 * k, -5.0), (2.0, -3.0, 40.0 - k)
+            m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = f
+            m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z = tq
+            return m, AnkleWrench(f, tq)
+
+        def spin_until(n: int, seconds: float = 10.0) -> None:
+            end = time.monotonic() + seconds
+            while len(received) < n and time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.01)
+
+        offline = Plant(without_foot(default_params()), 'healthy', 1000.0, 100.0,
+                        math.radians(12.0))
+        si = StanceInput(8.0, 100.0)
+
+        def expect(k: int, ankle: AnkleWrench | None) -> None:
+            si.update(10_000_000 * k * 1e-9, *thigh[k], hip_velocity_m_s=hip[k], ankle=ankle)
+            offline.set_inputs(si.values)
+            out = offline.advance()
+            assert len(received) == k + 2
+            assert received[-1].header.stamp.nanosec == 10_000_000 * (k + 1)
+            q = dict(zip(received[-1].name, received[-1].position))['knee_flexion']
+            assert q == pytest.approx(out['knee_flexion_rad'], abs=1e-12)
+            assert np.array_equal(model.plant.w, si.w)
+
+        # frame 0 with its wrench before the command
+        vicon.publish(frame(0))
+        msg, ankle = load(0)
+        wrench.publish(msg)
+        spin_until(1)
+        _spin(ex, 0.2)
+        u = float(offline.u[0]) + 0.004
+        offline.set_command(u)
+        cmd.publish(Float64(data=u))
+        spin_until(2)
+        expect(0, ankle)
+        assert inputs.named(model.plant.w)['ankle_force_proximal_n'] == 700.0
+        assert inputs.named(model.plant.w)['ankle_moment_nm'] == 40.0
+        # frame 1: the command and the frame, its wrench later: the period waits for it
+        cmd.publish(Float64(data=u))
+        vicon.publish(frame(1))
+        _spin(ex, 0.1)
+        assert len(received) == 2
+        wrench.publish(load(1, frame_id='lab')[0])                   # not the shank's frame
+        _spin(ex, 0.1)
+        assert len(received) == 2
+        msg, ankle = load(1)
+        wrench.publish(msg)
+        spin_until(3)
+        expect(1, ankle)
+        assert inputs.named(model.plant.w)['hip_acc_x_m_s2'] == pytest.approx(1.0)   # 0.01 / 10 ms
+        # frame 2 without a wrench: unloaded after ankle_wrench_wait_s
+        cmd.publish(Float64(data=u))
+        vicon.publish(frame(2))
+        spin_until(4)
+        expect(2, None)
+        assert not any(inputs.named(model.plant.w)[n] for n in inputs.ANKLE_SIGNALS)
+        assert (model.ankle_wrenches, model.frames_unloaded) == (2, 1)
         ex.shutdown()
         model.destroy_node()
         peer.destroy_node()

@@ -81,3 +81,42 @@ def test_plant_commands_and_rows(model: KneeDynamics) -> None:
     assert plant.time_s == pytest.approx(0.004)
     with pytest.raises(ValueError, match='mode'):
         Plant(model.params, 'robot')
+
+
+def test_stance_input_takes_the_frames_as_the_mocap_node_publishes_them() -> None:
+    """StanceInput (the model node's and knee simulate --stance's inputs): the thigh as
+    ThighInput gives it, the hip acceleration the backward difference of the published hip
+    velocity (HipInput, the one rule; HipInput.series over a recording is the same numbers), the
+    ankle wrench's shank-frame axes mapped to the foot's load (force x anterior, force y
+    proximal, torque z about the flexion axis; the rest left out), the load of one frame only:
+    zero in a frame without a wrench, a late wrench counts for its own frame only."""
+    from knee_model.plant import AnkleWrench, HipInput, StanceInput, stamp_s
+    si, ti = StanceInput(8.0, 100.0), ThighInput(8.0, 100.0)
+    wrench = AnkleWrench((30.0, 700.0, -5.0), (2.0, -3.0, 40.0))
+    assert wrench.load() == {'ankle_force_anterior_n': 30.0, 'ankle_force_proximal_n': 700.0,
+                             'ankle_moment_nm': 40.0}
+    assert AnkleWrench.of_load(30.0, 700.0, 40.0).load() == wrench.load()
+    times = [stamp_s(t) for t in (0.0, 0.01, 0.02, 0.03)]     # as the node reads the stamps
+    vel = np.array([[1.2, 0.05], [1.21, 0.02], [1.19, -0.01], [1.18, -0.03]])
+    thigh = [(0.3, -0.5), (0.295, -0.6), (0.289, -0.7), (0.282, -0.75)]
+    acc = HipInput.series(times, vel)
+    assert np.array_equal(acc[0], [0.0, 0.0])
+    np.testing.assert_allclose(acc[1:], np.diff(vel, axis=0) / 0.01, rtol=1e-9)
+    for k, t in enumerate(times):
+        assert si.update(t, *thigh[k], hip_velocity_m_s=tuple(vel[k]),
+                         ankle=wrench if k == 1 else None)
+        ti.update(t, *thigh[k])
+        got = inputs.named(si.w)
+        assert [got[n] for n in inputs.THIGH_SIGNALS] == list(ti.w[:3])
+        assert (got['hip_acc_x_m_s2'], got['hip_acc_y_m_s2']) == tuple(acc[k])
+        load = [got[n] for n in inputs.ANKLE_SIGNALS]
+        assert load == ([30.0, 700.0, 40.0] if k == 1 else [0.0, 0.0, 0.0])
+    # a wrench after its frame's joint states: that frame's; another stamp's: ignored
+    assert si.set_ankle(times[3], wrench) and inputs.named(si.w)['ankle_force_proximal_n'] == 700.0
+    assert not si.set_ankle(0.02, AnkleWrench((1.0, 2.0, 3.0), (4.0, 5.0, 6.0)))
+    assert not si.set_ankle(times[3], AnkleWrench((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    assert si.values['ankle_force_proximal_n'] == 700.0
+    # the next frame without a wrench and without hip rows: no load, the hip still
+    assert si.update(0.04, 0.28, -0.7)
+    assert not np.any(si.w[[inputs.INDEX[n] for n in inputs.HIP_SIGNALS + inputs.ANKLE_SIGNALS]])
+    assert not si.update(0.04, 0.28, -0.7)              # not after the last frame

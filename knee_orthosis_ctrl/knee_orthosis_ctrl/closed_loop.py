@@ -9,10 +9,12 @@ thing:
   :class:`~knee_orthosis_ctrl.supervisor.Supervisor` + :class:`StateAssembler`), the class the
   controller node wraps,
 * plant: ``knee_model.plant.Plant`` (the model node's core) with the femur motion fed through its
-  ``ThighInput``, as the model node does from ``/mocap/vicon/joint_states``; or, offline, with
-  the foot's load at the ankle (the ground reaction through the foot's inverse dynamics) and the
-  hip's motion as well (``stance=True``, issue 9 section 1): then the plant is given every
-  signal of the reference's frame, the signals the MPC previews (the reference decides,
+  ``ThighInput``, as the model node does from ``/mocap/vicon/joint_states``; or with the foot's
+  load at the ankle (the ground reaction through the foot's inverse dynamics) and the hip's
+  motion as well (``stance=True``, issue 9 section 1): then through the model node's
+  ``StanceInput``, fed what the mocap node publishes for the frame (the thigh and hip rows, the
+  ``/mocap/<side>/ankle_wrench`` load or none), as the model node with ``stance: true`` is fed
+  (the reference decides,
   :attr:`~knee_orthosis_ctrl.reference.RecordedReference.thigh_only`).
 
 The controller sees the plant only through the joint-state rows of the contract
@@ -428,7 +430,7 @@ class ClosedLoop:
     def __init__(self, plant: Any, controller: Controller, reference: RecordedReference,
                  clock: LoopClock | None = None,
                  cycles: Sequence[tuple[float, float]] = ()) -> None:
-        from knee_model.plant import ThighInput
+        from knee_model.plant import StanceInput, ThighInput
         self.mode = controller.params.mode
         self.reference = reference
         self.plant = plant
@@ -438,6 +440,7 @@ class ClosedLoop:
         self.cycles = list(cycles)
         self.rate_hz = controller.params.rate_hz
         self.thigh = ThighInput(rate_hz=self.rate_hz)
+        self.stance = StanceInput(rate_hz=self.rate_hz)
         self.rows: list[dict[str, Any]] = []
         self.out_of_limits = 0
         self.binding_counts: dict[str, int] = {}
@@ -471,15 +474,19 @@ class ClosedLoop:
         # mocap -> plant femur motion (as the model node does from /mocap/vicon/joint_states,
         # at the frame's stamp)
         i = min(int(round((t - self.time_of(0)) * self.rate_hz)), len(ref.time_s) - 1)
+        sample_t = self.clock.sample_time(float(ref.time_s[i]), t)
+        angle = float(ref.w[i, inputs.INDEX['thigh_angle_rad']])
+        rate = float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']])
         if ref.thigh_only:
-            self.thigh.update(self.clock.sample_time(float(ref.time_s[i]), t),
-                              float(ref.w[i, inputs.INDEX['thigh_angle_rad']]),
-                              float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']]))
+            self.thigh.update(sample_t, angle, rate)
             plant.w = np.asarray(self.thigh.w, float)
         else:
-            # the reference carries the hip's motion and the foot's load (offline only, the
-            # graph does not yet): the plant gets the frame's every signal, what the MPC previews
-            plant.set_inputs(ref.frame(i))
+            # stance: the hip's motion and the foot's load too, from what the mocap node
+            # publishes for the frame (hip velocity rows, ankle wrench), through the model
+            # node's own StanceInput
+            hip_velocity, ankle = ref.stance_frame(i)
+            self.stance.update(sample_t, angle, rate, hip_velocity, ankle)
+            plant.set_inputs(self.stance.values)
         if state != 'none':
             knee_js, orth_js = self.state_rows()
             if state == 'nan':
@@ -588,6 +595,27 @@ def recording_subject(subject: Any) -> dict[str, Any]:
     return {'subject': pig, 'static': subject.static_trial}
 
 
+def recorded_reference(rec: Any, angles: Any, side: str, rom: RomLimits, stance: bool = False,
+                       subject: Any = None, source: str | Path = 'recording'
+                       ) -> RecordedReference:
+    """The preview reference of ``side`` of a loaded recording ``rec`` (its knee angles
+    ``angles``): :meth:`RecordedReference.from_knee_angles`, with ``stance`` the foot's load
+    from the recording's kinetics (``knee_mocap.kinetics.compute_kinetics``, with the
+    ``subject``'s Plug-in Gait measurements if given) and the hip's motion.  ``knee simulate``
+    (:func:`build_loop`) and the controller node (``reference_file``, ``stance``) build their
+    reference here, so the lock-step graph previews what the offline run previews.  With
+    ``stance``, a side without kinetics is a ``ValueError`` naming ``source``: the model's knee
+    has no foot of its own then, so the foot's load must be there."""
+    kinetics = None
+    if stance:
+        from knee_mocap.kinetics import compute_kinetics
+        kinetics = compute_kinetics(rec, recording_subject(subject).get('subject'))
+        if side not in kinetics.joints.sides:
+            raise ValueError(f'{source}: --stance needs the kinetics of side {side!r} '
+                             f'(computed for: {", ".join(kinetics.joints.sides) or "none"})')
+    return RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
+
+
 def build_loop(mode: str, input_path: str | Path, side: str = 'left',
                params_path: str | Path | None = None, compile: bool = True,
                t_end_s: float | None = None, subject: Any = None,
@@ -598,8 +626,9 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     plant and the MPC's preview get the foot's load on the shank (the recording's ground reaction
     through the foot's inverse dynamics, ``knee_mocap.kinetics.compute_kinetics``) and the hip's
     motion as well as the femur's turning (:meth:`RecordedReference.from_knee_angles`), and the
-    model's knee has no foot of its own (:func:`build_model`); offline only (the graph does not
-    carry them yet), not the default."""
+    model's knee has no foot of its own (:func:`build_model`); the plant takes them through
+    ``knee_model.plant.StanceInput`` as the model node does (``knee launch --stance`` equals this
+    run sample by sample, docs/graph.md); not the default."""
     from knee_mocap.angles import compute_knee_angles
     from knee_mocap.events import detect_events, full_cycles
     from knee_mocap.recording import load_recording
@@ -623,15 +652,7 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     events = list(rec.events) if rec.events else list(detect_events(rec))
     cycles = full_cycles(events, side)
     rom = RomLimits(params.rom_min_rad, params.rom_max_rad)
-    kinetics = None
-    if stance:
-        from knee_mocap.kinetics import compute_kinetics
-        kinetics = compute_kinetics(rec, recording_subject(subj).get('subject'))
-        if side not in kinetics.joints.sides:
-            # the model's knee has no foot of its own with stance: the load must be there
-            raise ValueError(f'{input_path}: --stance needs the kinetics of side {side!r} '
-                             f'(computed for: {", ".join(kinetics.joints.sides) or "none"})')
-    reference = RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
+    reference = recorded_reference(rec, angles, side, rom, stance, subj, input_path)
 
     model = build_model(mode, params_path, subject=subj, side=side, stance=stance)
     dt = params.dt_s

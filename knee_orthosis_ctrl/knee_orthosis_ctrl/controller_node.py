@@ -13,7 +13,9 @@ works), and ``/knee/controller_status`` (diagnostic_msgs/DiagnosticArray, one pe
 with the step's time: command, solve time, solver ok, supervisor state, out-of-limits; an
 addition to the contract, docs/graph.md).  ``lockstep: true`` (the fast replay of ``knee
 launch``) steps once per state message at its stamp instead of on the timer, and
-``reference_file`` previews a known recording as ``knee simulate`` does (docs/graph.md).
+``reference_file`` previews a known recording as ``knee simulate`` does (docs/graph.md);
+``stance: true`` previews its foot's load and hip motion too, with the footless knee, as
+``knee simulate --stance``.
 
 All computation is in :class:`knee_orthosis_ctrl.closed_loop.Controller` (the same class the
 offline ``knee simulate`` runs).  Bad messages (missing joints, NaN, reordered stamps) are
@@ -127,6 +129,12 @@ class ControllerNode(Node):
                         '(the preview wraps around it, as the mocap node repeat)',
             type=ParameterType.PARAMETER_INTEGER,
             integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
+        self.declare_parameter('stance', False, ParameterDescriptor(
+            description="the foot's load at the ankle and the hip's motion in the prediction "
+                        "(issue 9: the model's knee without its foot, the reference_file's "
+                        'kinetics and hip centre previewed, as knee simulate --stance); the '
+                        'model node must run with stance too',
+            type=ParameterType.PARAMETER_BOOL))
         values = {n: self.get_parameter(n).value for n in defaults}
         self.params: ControllerParams = params_from_mapping(values, source='controller_node')
         p = self.params
@@ -140,6 +148,7 @@ class ControllerNode(Node):
         self._started = False
         self.rejected = 0
         self.lockstep = bool(self.get_parameter('lockstep').value)
+        self.stance = bool(self.get_parameter('stance').value)
         # time origin of the node's float seconds: 0 on sim time (the recording's), which lock-step
         # compares with knee simulate; the node's start on wall time, where seconds since the
         # epoch as a float resolve only ~0.24 us and the speed limit must hold on the stamps
@@ -169,26 +178,35 @@ class ControllerNode(Node):
         self._builder.start()
         self.get_logger().info(
             f'{self.mode} mode, {self.side} knee, {p.rate_hz:g} Hz, horizon {p.horizon_steps}: '
-            f'commands on {COMMAND_TOPIC[self.mode]}; building the MPC')
+            f'commands on {COMMAND_TOPIC[self.mode]}{"; stance inputs" if self.stance else ""}; '
+            'building the MPC')
 
     # -- set-up ---------------------------------------------------------------------------------
     def _recorded_reference(self, path: str) -> Any:
-        """The preview reference of a recording, built as ``knee simulate`` builds it."""
+        """The preview reference of a recording, built as ``knee simulate`` builds it
+        (``closed_loop.recorded_reference``; with ``stance``, the recording's kinetics and hip
+        motion as well)."""
         from knee_mocap.angles import compute_knee_angles
         from knee_mocap.recording import load_recording
-        from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
-        angles = compute_knee_angles(load_recording(path))
+        from knee_orthosis_ctrl.closed_loop import recorded_reference
+        from knee_orthosis_ctrl.reference import RomLimits
+        rec = load_recording(path)
+        angles = compute_knee_angles(rec)
         if self.side not in angles.sides:
             raise ValueError(f'{path}: side {self.side!r} not in the recording')
         rom = RomLimits(self.params.rom_min_rad, self.params.rom_max_rad)
-        reference = RecordedReference.from_knee_angles(angles, self.side, rom)
+        reference = recorded_reference(rec, angles, self.side, rom, self.stance, source=path)
         reference.repeat = int(self.get_parameter('reference_repeat').value)
         return reference
 
     def _build(self, model_file: str | None, compile_c: bool,
                reference_file: str | None = None) -> None:
         try:
-            model = build_model(self.mode, model_file)
+            model = build_model(self.mode, model_file, stance=self.stance)
+            if self.stance and not reference_file:
+                self.get_logger().warning(
+                    "stance without reference_file: the prediction has no foot's load or hip "
+                    'motion to preview (the live stream carries the thigh only)')
             reference = self._recorded_reference(reference_file) if reference_file else None
             controller = Controller(model, self.params, reference=reference,
                                     t0=self._now(), enforce_timeout=not self.lockstep,

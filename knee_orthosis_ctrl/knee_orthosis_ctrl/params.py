@@ -41,7 +41,7 @@ QP_SOLVERS = ('qpoases', 'daqp', 'osqp')
 #: parameters the controller node declares besides the :class:`ControllerParams` fields
 #: (controller_node.py): valid in a ``controller_node`` section, not used offline.
 NODE_PARAMETERS: tuple[str, ...] = ('model_params_file', 'compile', 'lockstep', 'reference_file',
-                                    'reference_repeat')
+                                    'reference_repeat', 'stance')
 #: the nodes of the ROS graph (knee_bringup.graph; its test checks this list): the sections a
 #: ``--params`` file may have, besides ``/**``.  ``knee simulate`` runs the model and the
 #: controller and ignores the others' sections, so one file serves ``simulate`` and ``launch``.

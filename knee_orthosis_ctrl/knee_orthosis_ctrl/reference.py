@@ -133,6 +133,10 @@ class RecordedReference:
         self.w = np.column_stack([column(given.get(name), name) for name in inputs.NAMES])
         #: what the source said about the signals it could not give (from_knee_angles)
         self.notes: tuple[str, ...] = ()
+        #: stance references (from_knee_angles): the hip centre velocity the mocap node
+        #: publishes, (n, 2) m/s, and where the foot's load is known (an ankle wrench published)
+        self.hip_velocity_m_s: NDArray[np.float64] | None = None
+        self.load_measured: NDArray[np.bool_] | None = None
 
     @classmethod
     def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits, kinetics: Any | None = None,
@@ -142,11 +146,14 @@ class RecordedReference:
         By default the reference carries the femur's turning only
         (``knee_model.inputs.THIGH_SIGNALS``): what the graph's model node gets from the thigh
         stream, so the MPC previews what the plant is given.  ``stance=True``: also the hip
-        centre's acceleration and the foot's load on the shank at the ankle (the ground reaction
-        through the foot's inverse dynamics: ``knee_model.inputs.recorded`` with ``kinetics``, a
+        centre's acceleration (the plant input's rule, ``knee_model.plant.HipInput``: the
+        backward difference of the hip velocity the mocap node publishes) and the foot's load on
+        the shank at the ankle (the ground reaction through the foot's inverse dynamics:
+        ``knee_model.inputs.recorded`` with ``kinetics``, a
         ``knee_mocap.kinetics.RecordingKinetics`` of the same recording; without it the load is
-        0), for a plant fed from this reference (:attr:`thigh_only` False) whose knee has no foot
-        of its own (``knee_model.dynamics.without_foot``).
+        0), for a plant fed what the mocap node publishes for each frame (:meth:`stance_frame`,
+        :attr:`thigh_only` False) whose knee has no foot of its own
+        (``knee_model.dynamics.without_foot``).
 
         ``angles`` and ``kinetics`` are duck-typed (``Any``): this package does not depend on
         knee_mocap.
@@ -160,10 +167,37 @@ class RecordedReference:
                              'would reach neither the preview nor the plant)')
         rec = inputs.recorded(angles, side, kinetics if stance else None, hip_motion=stance)
         carried = inputs.NAMES if stance else inputs.THIGH_SIGNALS
+        signals = {n: rec[n] for n in carried}
+        hip_velocity = getattr(angles, 'hip_sagittal_m_s', {}).get(side) if stance else None
+        if hip_velocity is not None:
+            # the hip acceleration by the one rule of the plant's input (the backward difference
+            # of the velocity the mocap node publishes, knee_model.plant.HipInput), not the
+            # second difference of the position: the preview and the plant derive it alike
+            from knee_model.plant import HipInput
+            hip_velocity = np.asarray(hip_velocity, dtype=float)
+            acc = HipInput.series(angles.time_s, hip_velocity)
+            signals.update(zip(inputs.HIP_SIGNALS, acc.T))
         ref = cls(angles.time_s, angles.flexion_rad[side], rom,
-                  signals={n: rec[n] for n in carried}, valid=getattr(angles, 'valid', None))
+                  signals=signals, valid=getattr(angles, 'valid', None))
         ref.notes = tuple(rec.notes) if stance else ()
+        ref.hip_velocity_m_s = hip_velocity
+        ref.load_measured = np.asarray(rec.load_measured, dtype=bool) if stance else None
         return ref
+
+    def stance_frame(self, i: int) -> tuple[tuple[float, float] | None, Any]:
+        """What the mocap node publishes for sample ``i`` beside the thigh: the hip centre
+        velocity (``<side>_hip_x`` / ``_hip_y`` rows, m/s; None without a hip centre) and the
+        ankle wrench (a ``knee_model.plant.AnkleWrench``; None where the foot's load is not
+        known, where the mocap node publishes none).  For a plant fed through
+        ``knee_model.plant.StanceInput`` as the model node feeds it (``stance=True`` only)."""
+        from knee_model.plant import AnkleWrench
+        vel = None if self.hip_velocity_m_s is None else (
+            float(self.hip_velocity_m_s[i, 0]), float(self.hip_velocity_m_s[i, 1]))
+        ankle = None
+        if self.load_measured is not None and bool(self.load_measured[i]):
+            ankle = AnkleWrench.of_load(*(float(self.w[i, inputs.INDEX[n]])
+                                          for n in inputs.ANKLE_SIGNALS))
+        return vel, ankle
 
     @property
     def thigh_only(self) -> bool:

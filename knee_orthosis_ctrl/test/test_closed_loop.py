@@ -129,8 +129,11 @@ def test_the_plant_is_given_what_the_preview_holds() -> None:
     """The reference decides the exogenous inputs of both the plant and the MPC's preview
     (issue 9 section 1): by default the femur's turning only, fed to the plant through the thigh
     stream as in the graph (the hip's acceleration and the foot's load 0 in both); with
-    ``stance=True`` the plant is given the reference frame's every signal, the preview's, and
-    its knee has no foot of its own (the load holds the foot's weight and inertia)."""
+    ``stance=True`` the plant is fed what the mocap node publishes for the frame through the
+    model node's own StanceInput: the hip's acceleration (the one rule, the backward difference
+    of the published velocity) and the foot's load are the preview's at the frame, the thigh as
+    the thigh stream gives it; its knee has no foot of its own (the load holds the foot's
+    weight and inertia)."""
     from knee_model import inputs
 
     from knee_orthosis_ctrl.closed_loop import build_loop
@@ -153,13 +156,19 @@ def test_the_plant_is_given_what_the_preview_holds() -> None:
     assert stance.plant.model.params.foot_mass_kg == 0.0
     assert stance.controller.model is stance.plant.model
     dt = stance.controller.params.dt_s
-    for k in range(0, 120, 7):
+    thigh = [inputs.INDEX[n] for n in ('thigh_angle_rad', 'thigh_rate_rad_s')]
+    loaded = 0
+    for k in range(120):
         stance.step(k)
         t = stance.time_of(k)
         i = int(round((t - stance.time_of(0)) * stance.rate_hz))
-        assert np.array_equal(stance.plant.w, ref.w[i])
+        assert np.array_equal(stance.plant.w, stance.stance.w)
+        assert np.array_equal(stance.plant.w[others + thigh], ref.w[i, others + thigh])
         # the preview's first sample is the plant's input (the steps fall on the frames)
-        np.testing.assert_allclose(ref.window(t, 3, dt).w[0], stance.plant.w, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(ref.window(t, 3, dt).w[0, others], stance.plant.w[others],
+                                   rtol=1e-9, atol=1e-9)
+        loaded += bool(ref.load_measured[i])
+    assert 0 < loaded < 120          # frames with an ankle wrench and frames without
 
 
 def test_orthosis_mode_carries_the_stance_inputs(tmp_path: Path, orthosis) -> None:
