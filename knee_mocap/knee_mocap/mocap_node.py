@@ -518,7 +518,11 @@ def make_node_class() -> type:
             if self._wait_n <= 0:
                 return True
             others = [self._pub_events, self._pub_clock] + ([self._pub_imu] if self._streams.imu else [])
-            return all(pub.get_subscription_count() >= 1 for pub in others)
+            if not all(pub.get_subscription_count() >= 1 for pub in others):
+                return False
+            # lock-step: the answers must be able to reach us too, or the plant's answer to
+            # frame 0 is lost before discovery matches it and the run stalls one timeout
+            return self._lock_sub is None or self._lock_sub.get_publisher_count() >= 1
 
         def _lockstep_next(self) -> None:
             """Publish the next published frame (skipping frames not valid in any stream)."""

@@ -194,6 +194,26 @@ def test_lockstep_waits_for_each_answer_and_reports_a_missing_one(ros, streams, 
     assert 'lock-step: no answer on /knee/joint_states for the frame at 0.040 s' in out
 
 
+def test_lockstep_starts_only_when_the_answers_can_reach_it(ros, streams, tmp_path) -> None:
+    """Lock-step waits for a publisher on its answer topic as well as for its subscribers:
+    otherwise the plant's answer to frame 0 can go out before discovery matched the two and is
+    lost, and the run stalls one lockstep timeout (the 5 s stall of issue 11)."""
+    col = Collector(ros, 'test_mocap_lockstep_start')
+    vic = col.msgs[VICON_TOPIC]
+    proc = start_node(tmp_path, 'fast:=true', 'lockstep:=true', 'wait_for_subscribers:=1',
+                      'lockstep_timeout_s:=30.0')
+    try:
+        # subscribed, but nobody answers yet: no frame, however long discovery has had
+        col.spin_until(lambda: False, timeout_s=4.0)
+        assert len(vic) == 0
+        col.node.create_publisher(JointState, '/knee/joint_states', QOS)
+        assert col.spin_until(lambda: len(vic) >= 1, timeout_s=30.0)
+    finally:
+        out = stop_node(proc)
+        col.close()
+    assert stamp_s(vic[0]) == pytest.approx(streams.time_s[0], abs=1e-9), out
+
+
 def test_realtime_loop_keeps_time_increasing(ros, streams, tmp_path) -> None:
     col = Collector(ros, 'test_mocap_loop')
     # the shipped YAML (node_name: ros__parameters:) with command-line overrides on top
