@@ -137,7 +137,8 @@ def write_events_csv(path: Path, events: list[GaitEvent], source: str = '') -> N
 
 def plot_cycles(path: Path, ka: KneeAngles, events: list[GaitEvent], title: str
                 ) -> dict[str, int]:
-    """Knee flexion vs gait cycle (mean +- SD over full cycles), one panel per side."""
+    """Knee flexion vs gait cycle, one panel per side: the mean over the full cycles with its
+    +- SD band (two cycles or more; one cycle is drawn alone) and the toe-off lines."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -151,12 +152,18 @@ def plot_cycles(path: Path, ka: KneeAngles, events: list[GaitEvent], title: str
                                full_cycles(events, side), valid=ka.valid_side[side])
         cyc = cyc[np.all(np.isfinite(cyc), axis=1)] if cyc.size else cyc
         counts[side] = int(cyc.shape[0])
-        if cyc.shape[0]:
-            m, s = cyc.mean(axis=0), cyc.std(axis=0, ddof=1) if cyc.shape[0] > 1 else 0 * pct
-            ax.fill_between(pct, m - s, m + s, alpha=0.3, label='± SD')
-            ax.plot(pct, m, lw=2, label=f'mean of {cyc.shape[0]} cycles')
-            for toe_off in _toe_off_pct(events, side):
-                ax.axvline(toe_off, color='grey', ls=':', lw=1)
+        n_cycles = int(cyc.shape[0])
+        if n_cycles:
+            m = cyc.mean(axis=0)
+            if n_cycles > 1:            # a spread needs two cycles or more
+                sd = cyc.std(axis=0, ddof=1)
+                ax.fill_between(pct, m - sd, m + sd, alpha=0.3, label='± SD')
+                ax.plot(pct, m, lw=2, label=f'mean of {n_cycles} cycles')
+            else:
+                ax.plot(pct, m, lw=2, label='1 cycle')
+            for i, toe_off in enumerate(_toe_off_pct(events, side)):
+                ax.axvline(toe_off, color='grey', ls=':', lw=1,
+                           label='toe off' if i == 0 else None)
             ax.legend(loc='upper left')
         else:
             ax.text(0.5, 0.5, 'no full gait cycle', ha='center', va='center',

@@ -161,3 +161,27 @@ def test_functional_knee_centre_against_opensim(tmp_path: Path) -> None:
         ours = np.array([float(r[f'{side}_knee_flexion_deg']) for r in rows])
         theirs = np.array([float(r[col]) for r in ref])
         assert np.sqrt(np.mean((ours - theirs) ** 2)) < 2.0
+
+
+def test_cycle_plot_legend_names_what_it_draws(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cycle figure's legend: '± SD' only where two or more cycles are averaged, one cycle
+    drawn as such, and the toe-off lines named."""
+    import knee_mocap.angles_cli as cli
+    from knee_mocap.angles import compute_knee_angles
+    from knee_mocap.events import full_cycles
+
+    figures: list = []
+    monkeypatch.setattr(cli, 'save_cycle_figure', lambda fig, *a: figures.append(fig))
+    rec = load_recording(PIG_WALK)
+    ka = compute_knee_angles(rec)
+    events = list(rec.events)
+    counts = cli.plot_cycles(tmp_path / 'c.png', ka, events, 'walk')
+    assert counts == {'left': 2, 'right': 2}
+    # keep the first full left cycle only: its strikes and the toe off between them
+    (t0, t1), _ = full_cycles(events, 'left')
+    one = [e for e in events if e.side == 'right' or t0 - 1e-9 <= e.t <= t1 + 1e-9]
+    assert cli.plot_cycles(tmp_path / 'd.png', ka, one, 'walk')['left'] == 1
+    two, single = ([t.get_text() for t in ax.get_legend().get_texts()] for ax in
+                   (figures[0].axes[0], figures[1].axes[0]))
+    assert two == ['± SD', 'mean of 2 cycles', 'toe off']
+    assert single == ['1 cycle', 'toe off']
