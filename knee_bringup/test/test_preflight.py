@@ -156,16 +156,10 @@ import os; os._exit(0)
     assert res.returncode == 0, res.stderr[-3000:]
     import json
     found = json.loads(res.stdout.strip().splitlines()[-1])
-    from knee_model.orthosis import ORTHOSIS_PARAMETER_SPECS
     for name, (declared, checked) in found.items():
-        if name == 'model_node':
-            # the orthosis fields are valid there (knee simulate and the controller's prediction
-            # model read them from the model_node section) although the model node itself does
-            # not declare them (its plant takes the packaged orthosis.yaml)
-            assert set(checked) - set(declared) == set(ORTHOSIS_PARAMETER_SPECS)
-            assert set(declared) <= set(checked)
-        else:
-            assert declared == checked, name
+        # the model node declares the orthosis fields too: its plant's orthosis is built from
+        # them, as knee simulate and the controller's prediction model build theirs
+        assert declared == checked, name
 
 
 def test_a_node_that_cannot_work_stops_the_run_at_once(tmp_path: Path) -> None:

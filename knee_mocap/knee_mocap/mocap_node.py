@@ -461,6 +461,11 @@ def make_node_class() -> type:
                     text = json.dumps(d)
                 self._pub_events.publish(self._String(data=text))
                 self._event += 1
+            # the frame's loads before its joint states: a model node that takes the frame on
+            # its joint states (lock-step) then has the load already (docs/graph.md, stance)
+            for side, ks in s.kinetics.items():
+                if ks.defined[k]:
+                    self._publish_kinetics(side, ks, k, stamp)
             if s.vicon is not None and s.vicon.valid[k]:
                 self._pub_vicon.publish(self._joint_msg(s.vicon, k, stamp))
                 self.frames_published += 1
@@ -468,9 +473,6 @@ def make_node_class() -> type:
                 self._pub_imu.publish(self._joint_msg(s.imu, k, stamp))
                 if s.vicon is None:
                     self.frames_published += 1
-            for side, ks in s.kinetics.items():
-                if ks.defined[k]:
-                    self._publish_kinetics(side, ks, k, stamp)
 
         def _wrench(self, frame_id: str, force: np.ndarray, torque: np.ndarray, stamp: Any) -> Any:
             msg = self._WrenchStamped()

@@ -120,6 +120,13 @@ def make_node_class() -> type:
             for name, spec in PARAMETER_SPECS.items():
                 self.declare_parameter(name, float(getattr(base, name)),
                                        _descriptor(spec.description, (spec.min_value, spec.max_value), True))
+            # the orthosis design (orthosis.yaml's fields): the plant's orthosis, as knee simulate
+            # and the controller's prediction model build it from the same model_node section
+            from knee_model.orthosis import ORTHOSIS_PARAMETER_SPECS, OrthosisParams
+            orth_base = OrthosisParams()
+            for name, spec in ORTHOSIS_PARAMETER_SPECS.items():
+                self.declare_parameter(name, float(getattr(orth_base, name)),
+                                       _descriptor(spec.description, (spec.min_value, spec.max_value), True))
             gp = lambda n: self.get_parameter(n).value  # noqa: E731
             mode, side = str(gp('mode')), str(gp('side'))
             if mode not in MODES:
@@ -133,8 +140,15 @@ def make_node_class() -> type:
                 from knee_model.dynamics import without_foot
                 params = without_foot(params)
             self.mode, self.side = mode, side
+            model = None
+            if mode == 'orthosis':
+                from knee_model.orthosis import OrthosisDynamics
+                from knee_model.orthosis import params_from_mapping as orthosis_from_mapping
+                model = OrthosisDynamics(params, orthosis_from_mapping(
+                    {n: gp(n) for n in ORTHOSIS_PARAMETER_SPECS}, 'model_node parameters'))
             self.plant = Plant(params, mode, float(gp('integration_rate_hz')), float(gp('publish_rate_hz')),
-                               float(gp('initial_flexion_rad')), compile_c=bool(gp('compile_plant')))
+                               float(gp('initial_flexion_rad')), compile_c=bool(gp('compile_plant')),
+                               model=model)
             cutoff, stream_hz = float(gp('thigh_filter_cutoff_hz')), float(gp('thigh_stream_rate_hz'))
             #: the plant's exogenous inputs from the stream: the thigh only, or with stance the
             #: hip and the ankle wrench too (the same classes knee simulate feeds)

@@ -186,6 +186,25 @@ def test_params_file_configures_the_model(tmp_path) -> None:
         rclpy.try_shutdown(context=ctx)
 
 
+def test_params_file_configures_the_orthosis_of_the_plant(tmp_path) -> None:
+    """An orthosis field in the model_node section (as knee launch passes --params) builds the
+    plant's orthosis, as knee simulate and the controller's prediction model build theirs."""
+    f = tmp_path / 'orthosis.yaml'
+    f.write_text('model_node:\n  ros__parameters:\n    mode: orthosis\n    screw_lead_m: 0.004\n'
+                 '    compile_plant: false\n')
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, args=['--ros-args', '--params-file', str(f)])
+    try:
+        node = make_node_class()(context=ctx)
+        from knee_model.orthosis import OrthosisParams
+        assert OrthosisParams().screw_lead_m != 0.004
+        assert node.plant.model.params.screw_lead_m == 0.004
+        assert node.get_parameter('screw_lead_m').value == 0.004
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_lockstep_integrates_one_period_per_command_from_the_first_frame() -> None:
     """lockstep: the first frame starts the plant at rest at its knee angle (state published at the
     frame's stamp); each command integrates one period with the thigh samples up to the period's
