@@ -12,6 +12,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>         <!-- model_node, stance: /mocap/<side>/ankle_wrench (WrenchStamped) -->
   <exec_depend>ament_index_python</exec_depend>     <!-- params.default_config_yaml: share/knee_model/config -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
