@@ -232,15 +232,17 @@ def test_bad_parameter_is_a_one_line_error(arg: str, field: str, tmp_path) -> No
 @pytest.fixture(scope='module')
 def latched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """latch_faults:=true: track, lose the reference for 1.2 s (stale, hold 0.5 s, then the ramp
-    to safe latches), get it back (still latched), reset through ~/reset_faults, track again."""
+    to safe latches), get it back (still latched), reset through ~/reset_faults, track again.
+    The MPC is compiled (the node's default, the C library cached by the other tests): with
+    latching, any solve over the 5 ms budget latches too, and the interpreted MPC crosses it on a
+    loaded 2-core machine, which is not the fault this test injects."""
     from std_srvs.srv import Trigger
     log_dir = tmp_path_factory.mktemp('ros_log_latch')
     env = dict(os.environ, ROS_LOG_DIR=str(log_dir), PYTHONUNBUFFERED='1')
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     proc = subprocess.Popen(
         [sys.executable, '-m', 'knee_orthosis_ctrl.controller_node', '--ros-args',
-         '-p', 'mode:=healthy', '-p', 'side:=left', '-p', 'compile:=false',
-         '-p', 'latch_faults:=true'],
+         '-p', 'mode:=healthy', '-p', 'side:=left', '-p', 'latch_faults:=true'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init()
     plant = Plant(load_knee_params(), mode='healthy', integration_rate_hz=1000.0,
@@ -295,4 +297,4 @@ def test_latched_fault_holds_the_safe_posture_until_the_reset_service(latched_ru
     log = run['log']
     late = log[log[:, 0] > run['t_reset'] + 2.0]
     assert np.sqrt(np.mean(np.degrees(late[:, 2] - late[:, 1]) ** 2)) < 6.0
-    assert run['returncode'] == 0
+    assert run['returncode'] == 0, out[-3000:]
