@@ -70,6 +70,9 @@ IMU_SOURCES = ('virtual', 'none')
 
 
 BUNDLED_RECORDING = 'PiG_Motion3_FF.c3d'
+#: how long the replay waits, once every publisher has its subscribers, for the rest of the
+#: subscriptions the ROS graph shows on its topics to match (s)
+MATCH_GRACE_S = 3.0
 
 
 def bundled_recording() -> Path:
@@ -298,6 +301,7 @@ def make_node_class() -> type:
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
             self._lock_sub = None
+            self._basic_matched_at: float | None = None   # _all_matched: when the counts first held
             self._declare()
             g = self.get_parameter
             depth = int(g('qos_depth').value)
@@ -522,6 +526,17 @@ def make_node_class() -> type:
             others = [self._pub_events, self._pub_clock] + ([self._pub_imu] if self._streams.imu else [])
             if not all(pub.get_subscription_count() >= 1 for pub in others):
                 return False
+            # and every subscription the ROS graph already shows on our topics is matched (a
+            # recorder found late would miss the first frames of a topic another node matched);
+            # for at most MATCH_GRACE_S, in case one can never match (incompatible QoS)
+            now = time.monotonic()
+            if self._basic_matched_at is None:
+                self._basic_matched_at = now
+            if now - self._basic_matched_at < MATCH_GRACE_S:
+                kinetics = [pub for pubs in self._pub_kin.values() for pub in pubs.values()]
+                for pub in [self._wait_pub, *others, *kinetics]:
+                    if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(pub.topic_name)):
+                        return False
             # lock-step: the answers must be able to reach us too, or the plant's answer to
             # frame 0 is lost before discovery matches it and the run stalls one timeout
             return self._lock_sub is None or self._lock_sub.get_publisher_count() >= 1
