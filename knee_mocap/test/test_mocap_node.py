@@ -257,13 +257,15 @@ def test_realtime_repeat_keeps_the_recording_rate_pass_after_pass(ros, streams, 
     assert np.all(np.diff(t) > 0)
     assert t[2 * n] == pytest.approx(2 * streams.duration_s, abs=1e-9)
     # Each pass at 4x real time takes 2.93 s / 4 = 0.73 s of wall time.  The passes after the
-    # first are measured (the first pass's arrivals can bunch while discovery settles); the
-    # defect this guards against sent a whole pass in one burst (a few ms), so the tolerance is
-    # wide enough for a loaded CI machine and still far from a burst.
+    # first are measured (the first pass's arrivals can bunch while discovery settles).  The
+    # defect this guards against sent a whole pass in one burst (a few ms); the arrival times are
+    # the subscriber's, which on a loaded machine can lag and then catch up (one CI run saw a
+    # pass take 0.85 of its schedule), so the bounds are [0.5, 2] of the schedule: wide for
+    # load, still two orders of magnitude from a burst.
     per_pass = streams.duration_s / 4.0
     second, third = arrivals[2 * n - 1] - arrivals[n], arrivals[-1] - arrivals[2 * n]
-    assert second == pytest.approx(per_pass, rel=0.35), (second, third)
-    assert third == pytest.approx(per_pass, rel=0.35), (second, third)
+    assert 0.5 * per_pass <= second <= 2.0 * per_pass, (second, third, per_pass)
+    assert 0.5 * per_pass <= third <= 2.0 * per_pass, (second, third, per_pass)
     assert arrivals[-1] - arrivals[0] >= 2 * 0.65 * per_pass
     assert f'end of recording: {3 * n} frames published' in out
 

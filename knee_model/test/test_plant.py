@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,12 +35,14 @@ def test_compiled_stepper_matches_vm_and_is_cached(model: KneeDynamics, tmp_path
     for _ in range(4):
         xs = model.step(xs, u, w, 1e-3)
     assert np.allclose(xs, xa, rtol=1e-12, atol=1e-14)
-    # a second stepper finds the library in the cache (no rebuild)
-    t0 = time.perf_counter()
+    # a second stepper finds the library in the cache: the same file, not rebuilt (its
+    # modification time is unchanged), and the cache still holds one library
+    (lib,) = tmp_path.glob('*.so')
+    built_ns = lib.stat().st_mtime_ns
     again = PlantStepper(model, 4, compile_c=True, cache_dir=tmp_path)
-    assert again.compiled.compiled and str(tmp_path) in again.compiled.note
-    assert time.perf_counter() - t0 < 0.5 * 60
-    assert len(list(tmp_path.glob('*.so'))) == 1
+    assert again.compiled.compiled and str(lib) in again.compiled.note
+    assert lib.stat().st_mtime_ns == built_ns
+    assert list(tmp_path.glob('*.so')) == [lib]
 
 
 def test_thigh_input_differentiates_a_swing() -> None:
