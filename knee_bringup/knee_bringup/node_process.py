@@ -7,7 +7,11 @@ first thing the node process executes (:func:`knee_bringup.graph.node_command`,
 :func:`knee_bringup.graph.runs_node_process`).  Importing this module installs the handlers:
 only a node process imports it.
 
-* SIGINT and SIGTERM raise ``KeyboardInterrupt`` once (as Python does for SIGINT); rclpy, when
+* SIGINT and SIGTERM raise ``KeyboardInterrupt`` once (as Python does for SIGINT).  Where
+  Python cannot raise it (the signal lands in a weak-reference callback or a ``__del__``, such
+  as the import system's module-lock callbacks: Python prints "Exception ignored" and goes on),
+  :func:`_unraisable` keeps that quiet and delivers the stop again from outside the callback,
+  and :func:`run` does not start a node whose stop came while it was imported; rclpy, when
   its ``init`` installs its own handlers, calls this one after shutting its context down; a
   signal that comes before the node's import began ends the process at once;
 * once a stop signal has come, whatever the interrupted start-up raises (``KeyboardInterrupt``,
@@ -37,11 +41,12 @@ class _Stop:
     def __init__(self) -> None:
         self.signals: list[int] = []
         self.armed = False
+        self.raised = False
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
-        first = not self.signals
         self.signals.append(signum)
-        if first and self.armed:
+        if self.armed and not self.raised:
+            self.raised = True
             raise KeyboardInterrupt
 
 
@@ -49,14 +54,37 @@ class _Stop:
 _STOP = _Stop()
 for _sig in STOP_SIGNALS:
     signal.signal(_sig, _STOP)
+
+#: how long after a swallowed stop it is delivered again (s): the callback that swallowed it
+#: has returned by then
+REDELIVER_DELAY_S = 0.01
+
+
+def _unraisable(unraisable: 'sys.UnraisableHookArgs') -> None:
+    """``sys.unraisablehook``: a stop's ``KeyboardInterrupt`` that Python could not raise
+    (it came inside a callback whose exceptions are ignored) is not printed; the stop is sent
+    again a moment later, from a thread, so that it interrupts the main thread outside that
+    callback.  Anything else is Python's own report."""
+    stop = _STOP
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and stop.signals:
+        stop.raised = False
+        signum = stop.signals[-1]
+        timer = threading.Timer(REDELIVER_DELAY_S, os.kill, (os.getpid(), signum))
+        timer.daemon = True
+        timer.start()
+        return
+    sys.__unraisablehook__(unraisable)
 # the launcher starts nodes with these blocked (process_group hold_stop_signals): one that came
 # during the interpreter's start-up is delivered now, to the handler
 signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 import importlib  # noqa: E402  (after the handlers: a stop during these imports is quiet too)
+import os  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
 from typing import Any  # noqa: E402
+
+sys.unraisablehook = _unraisable
 
 
 def run(module: str, function: str) -> int:
@@ -74,7 +102,10 @@ def run(module: str, function: str) -> int:
         stop.armed = True
         if stop.signals:                       # stopped before it began
             return 0
-        code = getattr(importlib.import_module(module), function)()
+        main = getattr(importlib.import_module(module), function)
+        if stop.signals:                       # stopped while it was imported
+            return 0
+        code = main()
     except SystemExit as exc:
         if stop.signals:
             return 0
@@ -83,6 +114,8 @@ def run(module: str, function: str) -> int:
         if not stop.signals:
             raise
         return 0
+    finally:
+        stop.armed = False                     # a stop from here on: the process is ending
     if isinstance(code, str):
         print(code, file=sys.stderr)
         return 1

@@ -256,3 +256,49 @@ def test_an_accelerometer_log_is_checked_as_the_mocap_node_reads_it(tmp_path: Pa
     with pytest.raises(ValueError, match='no thigh/shank accelerometer pair') as exc:
         check_recording(bad, 'left')
     assert str(bad) in str(exc.value) and '\n' not in str(exc.value)
+
+
+#: a node module whose import gets a stop signal inside a weak-reference callback, where Python
+#: cannot raise it (it prints "Exception ignored" and goes on); as the import system's module-lock
+#: callbacks did in a CI run (a recorder printed that traceback and ran on)
+SWALLOWING_NODE = '''
+import os
+import signal
+import weakref
+
+
+class _Thing:
+    pass
+
+
+def _callback(ref):
+    os.kill(os.getpid(), signal.SIG)
+    for _ in range(100000):            # the handler runs here, inside the callback
+        pass
+
+
+_thing = _Thing()
+_ref = weakref.ref(_thing, _callback)
+del _thing
+
+
+def main():
+    print('node started', flush=True)
+    return 0
+'''
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+def test_a_stop_python_cannot_raise_still_stops_the_node_quietly(tmp_path: Path, sig: str) -> None:
+    """node_process.run: the stop that came inside the callback is not printed, and the node
+    whose stop came while it was imported does not start: status 0, no output at all."""
+    (tmp_path / 'swallowing_node.py').write_text(SWALLOWING_NODE.replace('signal.SIG)',
+                                                                         f'signal.{sig})'))
+    code = ('import sys; from knee_bringup.node_process import run; '
+            "sys.exit(run('swallowing_node', 'main'))")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(tmp_path)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]))
+    done = subprocess.run([PY, '-c', code], env=env, cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done
+    assert done.stdout == '' and done.stderr == '', done
