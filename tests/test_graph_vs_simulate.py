@@ -163,8 +163,10 @@ def test_graph_equals_simulate(runs, name: str) -> None:
     # one summariser: the run's knee numbers, load peaks (full cycles, valid samples) and the
     # plant's validity are those of knee simulate (the plant's status on /knee/model_status)
     for key in ('knee_rmse_deg', 'knee_max_abs_error_deg', 'acl_tension_peak_n',
-                'contact_force_peak_n'):
+                'contact_force_peak_n', 'contact_force_peak_bw', 'quadriceps_tension_peak_bw'):
         assert summary[key] == pytest.approx(offline_summary[key], rel=0.05, abs=0.05), key
+    # the loads in body weights are over the model subject's weight, the same in both runs
+    assert summary['body_mass_kg'] == offline_summary['body_mass_kg'] > 0.0
     assert summary['model_validity_violations'] == offline_summary['model_validity_violations']
     assert summary['faults'] == offline_summary['faults'] == []
 

@@ -352,7 +352,7 @@ def _number(text: str | None) -> float:
 
 
 def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path: str | Path,
-                     side: str = 'left') -> dict[str, object]:
+                     side: str = 'left', body_mass_kg: float | None = None) -> dict[str, object]:
     """Write ``timeseries.csv``, ``events.csv`` and ``summary.json`` of a launch run from its bag.
 
     One row per ``/knee/joint_states`` message (the plant's rate), at its header time; the
@@ -367,7 +367,8 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     stamped with the step's time; the command of the row is the status's, stamped, when present);
     ``recorded_knee_flexion_deg`` is the measured angle interpolated at the row's time.  Values the
     graph did not publish (an older bag without the status topic, a joint missing from a message)
-    are written as NaN / ``null``, never made up.  Returns the summary.
+    are written as NaN / ``null``, never made up.  ``body_mass_kg``: the model subject's body
+    mass, for the peaks in body weights (``run_summary.BW_PEAK_KEYS``).  Returns the summary.
     """
     from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
     from knee_orthosis_ctrl.run_summary import COLUMNS, summarise, timeseries_columns
@@ -492,7 +493,7 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
                     'model_validity_first_reason': last.get('model_validity_first_reason') or None}
     summary: dict[str, object] = {'mode': mode, 'input': str(input_path), 'side': side}
     summary.update(summarise(cols, mode, cycles, supervisor_state=supervisor, reasons=reasons,
-                             validity=validity))
+                             validity=validity, body_mass_kg=body_mass_kg))
     summary.update({
         'commands_total': len(series.get(command_topic, [])),
         'commands_out_of_limits': (int(sum(_number(r[1].get('out_of_limits')) == 1

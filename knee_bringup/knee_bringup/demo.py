@@ -38,6 +38,8 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ('solver_failures', 'solver failures', '{:d}'),
     ('solve_time_ms_p50', 'solve time p50 [ms]', '{:.3f}'),
     ('solve_time_ms_p99', 'solve time p99 [ms]', '{:.3f}'),
+    ('quadriceps_tension_peak_bw', 'quadriceps tension peak [BW]', '{:.2f}'),
+    ('contact_force_peak_bw', 'tibiofemoral contact peak [BW]', '{:.2f}'),
     ('acl_tension_peak_n', 'ACL tension peak [N]', '{:.1f}'),
     ('strap_force_peak_n', 'strap force peak [N]', '{:.1f}'),
     ('screw_force_peak_n', 'screw force peak [N]', '{:.1f}'),

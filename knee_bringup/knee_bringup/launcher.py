@@ -518,8 +518,10 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     try:
         bag = check_bag(plan.bag_dir)
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
+        from knee_orthosis_ctrl.closed_loop import model_knee_params
+        mass = model_knee_params(plan.params, plan.subject, plan.side).body_mass_kg
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
-                                   input_path=plan.input, side=plan.side)
+                                   input_path=plan.input, side=plan.side, body_mass_kg=mass)
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1

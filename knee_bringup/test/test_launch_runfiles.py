@@ -95,12 +95,12 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     bag = tmp_path / 'bag'
     _write_bag(bag, mode)
     summary = bag_to_run_files(bag, tmp_path, mode=mode, input_path='/data/walk.c3d',
-                               side='left')
+                               side='left', body_mass_kg=74.0)
     with (tmp_path / 'timeseries.csv').open(newline='') as fh:
         rows = list(csv.DictReader(fh))
     expected_cols = list(TIMESERIES_COLUMNS) + (
         list(TIMESERIES_ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
-    expected_cols += ['recorded_knee_flexion_deg', 'model_valid']
+    expected_cols += ['recorded_knee_flexion_deg', 'model_valid', 'knee_moment_nm']
     assert list(rows[0]) == expected_cols + ['supervisor_state', 'supervisor_reason']
     assert len(rows) == N
     col = {k: np.array([float(r[k]) for r in rows]) for k in expected_cols}
@@ -115,6 +115,12 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     assert col['patellar_ligament_tension_n'] == pytest.approx(380.0)
     assert np.isnan(col['contact_force_n']).all()  # knee_model does not publish it: not made up
     assert col['tibia_ap_translation_mm'] == pytest.approx(2.0)
+    assert col['knee_moment_nm'] == pytest.approx(5.0)        # the knee row's effort
+    # the loads in body weights over the subject's weight; the contact is not there: null
+    assert summary['body_mass_kg'] == 74.0
+    assert summary['quadriceps_tension_peak_bw'] == pytest.approx(
+        summary['quadriceps_tension_peak_n'] / (74.0 * 9.80665), rel=1e-12)
+    assert summary['contact_force_peak_bw'] is None
     assert col['patella_flexion_deg'] == pytest.approx(np.degrees(0.7 * np.radians(q_deg)),
                                                        abs=1e-6)
     # the measured angle, interpolated at the state times (1 ns after the frames)

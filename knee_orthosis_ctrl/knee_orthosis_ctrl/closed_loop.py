@@ -303,6 +303,30 @@ def _model_section(path: Path | None) -> bool:
     return isinstance(data, dict) and ('model_node' in data or '/**' in data)
 
 
+def model_knee_params(params_path: str | Path | None = None, subject: Any = None,
+                      side: str = 'left') -> Any:
+    """The ``knee_model.params.KneeParams`` of a run: those of the ``model_node`` section of
+    ``params_path`` (else the defaults), personalised to ``subject`` (a
+    ``knee_model.subject.Subject`` or a subject file) for ``side`` where given; what
+    :func:`build_model` builds the model of, and where ``knee launch`` takes the body mass of its
+    summary from."""
+    from knee_model.params import load_knee_params
+    path = Path(params_path) if params_path is not None else None
+    model_path = path if _model_section(path) else None
+    if subject is None:
+        return load_knee_params(model_path)
+    from knee_model.subject import Subject, load_subject, subject_knee_params
+    subj = subject if isinstance(subject, Subject) else load_subject(subject)
+    return subject_knee_params(subj, side, model_path)
+
+
+def model_body_mass_kg(model: Any) -> float:
+    """The body mass (kg) of the subject of a model object (``KneeDynamics``: ``params``;
+    ``OrthosisDynamics``: ``knee_params``)."""
+    knee = getattr(model, 'knee_params', None) or model.params
+    return float(knee.body_mass_kg)
+
+
 def build_model(mode: str, params_path: str | Path | None = None, subject: Any = None,
                 side: str = 'left', stance: bool = False) -> Any:
     """The model object of ``mode`` with the knee_model parameters of ``params_path`` (if it has
@@ -314,15 +338,9 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
     ``params_path`` sets explicitly win over the personalised values.  ``stance``: the model is
     given the foot's load on the shank (:func:`build_loop`), which holds the foot's weight and
     inertia, so its knee has no foot of its own (``knee_model.dynamics.without_foot``)."""
-    from knee_model.params import load_knee_params
     path = Path(params_path) if params_path is not None else None
     model_path = path if _model_section(path) else None
-    if subject is None:
-        knee_params = load_knee_params(model_path)
-    else:
-        from knee_model.subject import Subject, load_subject, subject_knee_params
-        subj = subject if isinstance(subject, Subject) else load_subject(subject)
-        knee_params = subject_knee_params(subj, side, model_path)
+    knee_params = model_knee_params(params_path, subject, side)
     if stance:
         from knee_model.dynamics import without_foot
         knee_params = without_foot(knee_params)
@@ -534,10 +552,20 @@ class ClosedLoop:
             'binding': '+'.join(result.binding),
             'model_valid': int(s.plant_valid),
             'supervisor_reason': '' if sup.state is SupervisorState.NORMAL else sup.reason,
+            'inverse_dynamics_knee_moment_nm_per_kg': self._inverse_dynamics_moment(s.t),
         }
         for col in self._columns:
             row[col.name] = col.value(s.outputs)
         self.rows.append(row)
+
+    def _inverse_dynamics_moment(self, t: float) -> float:
+        """The recording's inverse-dynamics knee moment at ``t`` (N.m/kg, extensor +; NaN
+        without one, outside the recording or next to an undefined sample)."""
+        ref = self.reference
+        m = ref.inverse_dynamics_knee_moment_nm_per_kg
+        if m is None or not ref.time_s[0] <= t <= ref.time_s[-1]:
+            return math.nan
+        return float(np.interp(t, ref.time_s, m))
 
     def run(self, n_steps: int, on_step: Callable[[LoopStep], bool | None] | None = None
             ) -> 'ClosedLoop':
@@ -734,7 +762,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
     summary: dict[str, Any] = {'mode': mode, 'input': str(input_path), 'side': side}
     summary.update(summarise(series, mode, cycles,
                              supervisor_state=[r['supervisor_state'] for r in rows],
-                             reasons=[r['supervisor_reason'] for r in rows], validity=validity))
+                             reasons=[r['supervisor_reason'] for r in rows], validity=validity,
+                             body_mass_kg=model_body_mass_kg(controller.model)))
     summary.update({
         'commands_total': n,
         'commands_out_of_limits': int(out_of_limits),

@@ -137,6 +137,10 @@ class RecordedReference:
         #: publishes, (n, 2) m/s, and where the foot's load is known (an ankle wrench published)
         self.hip_velocity_m_s: NDArray[np.float64] | None = None
         self.load_measured: NDArray[np.bool_] | None = None
+        #: the recording's inverse-dynamics knee moment at the samples (N.m/kg of the recorded
+        #: subject, extensor +; NaN where undefined), for the run's knee moment agreement; None
+        #: without kinetics.  Not an input of the model.
+        self.inverse_dynamics_knee_moment_nm_per_kg: NDArray[np.float64] | None = None
 
     @classmethod
     def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits, kinetics: Any | None = None,
@@ -182,6 +186,10 @@ class RecordedReference:
         ref.notes = tuple(rec.notes) if stance else ()
         ref.hip_velocity_m_s = hip_velocity
         ref.load_measured = np.asarray(rec.load_measured, dtype=bool) if stance else None
+        if stance and kinetics is not None:
+            moment = np.asarray(kinetics.joints.moment_nm_per_kg[side]['knee'], dtype=float)
+            if moment.shape[0] == ref.time_s.size:
+                ref.inverse_dynamics_knee_moment_nm_per_kg = moment[:, 0].copy()
         return ref
 
     def stance_frame(self, i: int) -> tuple[tuple[float, float] | None, Any]:

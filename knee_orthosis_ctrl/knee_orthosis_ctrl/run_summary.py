@@ -15,7 +15,15 @@ Definitions:
   the last :data:`DRIFT_LAST_CYCLES` cycles, and their difference.
 * **peaks** of loads: over the full gait cycles (never a start-up transient), over the samples the
   plant reports valid (``model_valid``; an invalid sample is counted in
-  ``model_validity_violations`` instead, :mod:`knee_model.validity`).
+  ``model_validity_violations`` instead, :mod:`knee_model.validity`); in N, and the quadriceps and
+  contact peaks in body weights as well (:data:`BW_PEAK_KEYS`, the model's body mass times the
+  standard gravity) when the body mass is given.
+* **knee moment** (``knee_moment_rmse_nm_per_kg``, ``knee_moment_r``): the model's net muscle
+  and passive knee moment per kg of the model's subject, extensor positive
+  (``-(knee_moment_nm + passive_knee_moment_nm) / body_mass_kg``), against the recording's
+  inverse dynamics (``inverse_dynamics_knee_moment_nm_per_kg``) over the full gait cycles where
+  both are defined; ``None`` where a run has no inverse dynamics (no ground loads) or no
+  muscles (orthosis mode).
 * **faults**: every episode in which the supervisor was not in normal operation (hold, ramp to
   safe, latched), with its start, its end (the step it was normal again; ``null`` if the run ended
   first), its duration, the deepest state reached and the reason it started.
@@ -32,6 +40,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
 _DEG_PER_RAD = 180.0 / math.pi
 
@@ -97,6 +106,13 @@ TIMESERIES: tuple[Column, ...] = (
     Column('binding', '', text=True, contract=False, launch=False),
     Column('model_valid', '1', contract=False),
     Column('supervisor_reason', '', text=True, contract=False),
+    # the knee moments (healthy mode; NaN where the model has no muscles, orthosis mode): the
+    # muscles' (flexion +, the knee row's effort on /knee/joint_states), the passive tissue's
+    # (flexion +), and the recording's inverse dynamics (extensor +, per kg of the recorded
+    # subject; stance runs of knee simulate, NaN where the recording's kinetics are undefined)
+    Column('knee_moment_nm', 'N·m', 'knee_moment_nm', contract=False),
+    Column('passive_knee_moment_nm', 'N·m', 'passive_moment_nm', contract=False, launch=False),
+    Column('inverse_dynamics_knee_moment_nm_per_kg', 'N·m/kg', contract=False, launch=False),
 )
 COLUMNS: Mapping[str, Column] = {c.name: c for c in TIMESERIES}
 #: the agreed columns of every run, those an orthosis-mode run adds, and the additions.
@@ -131,6 +147,11 @@ ORTHOSIS_PEAK_KEYS: dict[str, tuple[str, ...]] = {
     'screw_force_peak_n': ('screw_force_n',),
     'motor_torque_peak_nm': ('motor_torque_nm',),
     'motor_speed_peak_rad_s': ('motor_speed_rad_s',),
+}
+#: summary key in body weights -> the peak key in N it is taken from (issue 9 section 1).
+BW_PEAK_KEYS: dict[str, str] = {
+    'quadriceps_tension_peak_bw': 'quadriceps_tension_peak_n',
+    'contact_force_peak_bw': 'contact_force_peak_n',
 }
 #: supervisor states, least to most severe (knee_orthosis_ctrl.supervisor.SupervisorState).
 _SEVERITY = ('normal', 'hold', 'ramp_to_safe', 'latched')
@@ -200,17 +221,42 @@ def fault_episodes(time_s: np.ndarray, supervisor_state: Sequence[str],
     return faults
 
 
+#: fewest samples over which the knee moment agreement is reported.
+MIN_MOMENT_SAMPLES = 20
+
+
+def knee_moment_agreement(series: Mapping[str, np.ndarray], mask: np.ndarray,
+                          body_mass_kg: float | None) -> dict[str, float | None]:
+    """``knee_moment_rmse_nm_per_kg`` and ``knee_moment_r`` (see the module docstring) over the
+    samples of ``mask`` where the model's and the inverse-dynamics moments are both finite
+    (at least :data:`MIN_MOMENT_SAMPLES`; else ``None``)."""
+    none: dict[str, float | None] = {'knee_moment_rmse_nm_per_kg': None, 'knee_moment_r': None}
+    needed = ('knee_moment_nm', 'passive_knee_moment_nm', 'inverse_dynamics_knee_moment_nm_per_kg')
+    if body_mass_kg is None or any(c not in series for c in needed):
+        return none
+    model = -(np.asarray(series['knee_moment_nm'], float)
+              + np.asarray(series['passive_knee_moment_nm'], float)) / float(body_mass_kg)
+    ref = np.asarray(series['inverse_dynamics_knee_moment_nm_per_kg'], float)
+    ok = mask & np.isfinite(model) & np.isfinite(ref)
+    if ok.sum() < MIN_MOMENT_SAMPLES:
+        return none
+    return {'knee_moment_rmse_nm_per_kg': float(np.sqrt(np.mean((model[ok] - ref[ok]) ** 2))),
+            'knee_moment_r': float(np.corrcoef(model[ok], ref[ok])[0, 1])}
+
+
 def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tuple[float, float]],
               supervisor_state: Sequence[str] | None = None,
               reasons: Sequence[str] | None = None,
-              validity: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              validity: Mapping[str, Any] | None = None,
+              body_mass_kg: float | None = None) -> dict[str, Any]:
     """The summary keys a run's time series gives.
 
     ``series``: the timeseries columns (arrays of one length; ``time_s``, ``knee_error_deg``,
     ``knee_flexion_deg``, ``recorded_knee_flexion_deg``, ``solver_ok``, ``solve_time_ms``, the
     load columns, optionally ``model_valid`` (1/0)).  ``cycles``: the full gait cycles in the run.
     ``validity``: the plant's ``model_validity_*`` keys (:class:`knee_model.validity.
-    ValidityMonitor`), copied into the summary.
+    ValidityMonitor`), copied into the summary.  ``body_mass_kg``: the body mass of the model's
+    subject; the summary then records it and gives the :data:`BW_PEAK_KEYS` (``None`` without it).
     """
     t = np.asarray(series['time_s'], float)
     n = t.size
@@ -255,6 +301,12 @@ def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tupl
         present = [np.asarray(series[c], float) for c in cols if c in series]
         if present:
             summary[key] = _peak_abs(np.concatenate([p[peak_span] for p in present]))
+    weight_n = None if body_mass_kg is None else float(body_mass_kg) * STANDARD_GRAVITY_M_S2
+    summary['body_mass_kg'] = None if body_mass_kg is None else float(body_mass_kg)
+    for key, n_key in BW_PEAK_KEYS.items():
+        peak = summary.get(n_key)
+        summary[key] = None if peak is None or weight_n is None else peak / weight_n
+    summary.update(knee_moment_agreement(series, in_cycles & valid, body_mass_kg))
     summary['peaks_over'] = ('full gait cycles, valid plant samples' if cycles
                              else 'the whole run (no full gait cycle), valid plant samples')
     summary.update({'model_validity_violations': int(np.sum(~valid)),

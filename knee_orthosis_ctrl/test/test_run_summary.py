@@ -62,3 +62,43 @@ def test_fault_episodes_with_start_end_state_and_reason() -> None:
     assert s['faults'][1]['end_s'] is None
     assert s['faults'][1]['duration_s'] == pytest.approx(0.02)
     assert s['time_in_fault_s'] == pytest.approx(0.12)
+
+
+def test_load_peaks_in_body_weights_from_the_body_mass() -> None:
+    """The quadriceps and contact peaks in body weights: the peak in N over m g (g = 9.80665 m/s^2,
+    the standard gravity); the body mass is recorded; without it the keys are null, not made up."""
+    g = 9.80665
+    contact = np.full(T.size, 100.0)
+    contact[120] = 2.5 * 74.0 * g            # 2.5 BW of a 74 kg subject, inside a cycle
+    contact[2] = 9.0 * 74.0 * g              # start-up transient: not a peak
+    quad = np.full(T.size, 0.8 * 74.0 * g)
+    series = _series(contact_force_n=contact, quadriceps_tension_n=quad)
+    s = summarise(series, 'healthy', [(0.5, 1.5), (1.5, 2.5)], body_mass_kg=74.0)
+    assert s['body_mass_kg'] == 74.0
+    assert s['contact_force_peak_bw'] == pytest.approx(2.5, rel=1e-12)
+    assert s['quadriceps_tension_peak_bw'] == pytest.approx(0.8, rel=1e-12)
+    assert s['contact_force_peak_n'] == pytest.approx(2.5 * 74.0 * g, rel=1e-12)
+    bare = summarise(series, 'healthy', [(0.5, 1.5), (1.5, 2.5)])
+    assert bare['body_mass_kg'] is None and bare['contact_force_peak_bw'] is None
+
+
+def test_knee_moment_agreement_against_inverse_dynamics() -> None:
+    """The model's net moment per kg, extensor + (-(muscles + passive) / m), against the
+    inverse dynamics over the full cycles where both are finite: a constant 0.1 N.m/kg offset is
+    an RMSE of 0.1 with r = 1; an orthosis run (no muscles: NaN) or a run without inverse
+    dynamics gives null."""
+    m = 80.0
+    ref = 0.5 * np.sin(2 * np.pi * T)                       # N.m/kg, extensor +
+    ref[:10] = np.nan                                        # undefined at the start
+    passive = np.full(T.size, 2.0)                           # flexion +
+    muscles = -(ref + 0.1) * m - passive                     # the model 0.1 N.m/kg above
+    series = _series(knee_moment_nm=muscles, passive_knee_moment_nm=passive,
+                     inverse_dynamics_knee_moment_nm_per_kg=ref)
+    s = summarise(series, 'healthy', [(0.5, 1.5), (1.5, 2.5)], body_mass_kg=m)
+    assert s['knee_moment_rmse_nm_per_kg'] == pytest.approx(0.1, rel=1e-9)
+    assert s['knee_moment_r'] == pytest.approx(1.0, abs=1e-12)
+    orthosis = dict(series, knee_moment_nm=np.full(T.size, np.nan))
+    assert summarise(orthosis, 'orthosis', [(0.5, 1.5)], body_mass_kg=m)[
+        'knee_moment_rmse_nm_per_kg'] is None
+    no_id = {k: v for k, v in series.items() if k != 'inverse_dynamics_knee_moment_nm_per_kg'}
+    assert summarise(no_id, 'healthy', [(0.5, 1.5)], body_mass_kg=m)['knee_moment_r'] is None
