@@ -1,16 +1,22 @@
-"""Controller benchmark: MPC solve time per step, RTI vs a plain casadi + ipopt solve.
+"""Controller benchmark: MPC solve time per step, RTI vs casadi + ipopt on the same problem.
 
 Runs the orthosis-mode closed loop of ``knee simulate`` (``closed_loop.build_loop``, the one loop
 engine) on vicon-pig-walk (bundled PiG_Motion3_FF.c3d, left knee) with the controller's default
 parameters (100 Hz, horizon 20), timing every real-time-iteration step
 (``knee_orthosis_ctrl.mpc.Mpc``, compiled linearisation and condensing, qpOASES).  Then, in the
-same run, the same optimal control problem (``IpoptMpc``: nonlinear multiple shooting, ipopt,
-warm-started from its previous solution) is solved at every state the closed loop visited, with
-the same reference window and last command.  Prints median and p99 of both, their ratio, the
-first-move agreement, and the machine (CPU, cores, load) - timings on a shared machine are only
-comparable within one run.
+same run, the same optimal control problem (``IpoptMpc``: nonlinear multiple shooting, ipopt) is
+solved as a practitioner would run it in a loop: at ``--peer-steps`` consecutive states the
+closed loop visited from the first heel strike on (the same reference window and last command),
+warm-started from its previous solution (primal and multipliers, ipopt's
+``warm_start_init_point`` with the small bound pushes and ``mu_init`` its documentation advises
+for warm starts, ``tol`` 1e-8), the first solve of the run cold and reported apart; with the
+NLP's functions on casadi's virtual machine, and with ``--jit`` also compiled to C (casadi
+``jit``; the C build of this NLP takes many minutes on 2 cores).  Prints median,
+p99, max and failures of each, the ratio to RTI at the same steps, the first-move agreement, and
+the machine (CPU, cores, load) - timings on a shared machine are only comparable within one run.
 
     .venv/bin/python bench/bench_controller.py [--mode orthosis|healthy] [--steps N]
+        [--peer-steps 20] [--jit]
 """
 from __future__ import annotations
 
@@ -21,6 +27,13 @@ import casadi as ca
 import numpy as np
 
 from machine import describe
+
+
+#: ipopt's options for a solve warm-started from the previous one (Ipopt documentation,
+#: "warm_start_init_point": push the initial point and multipliers only slightly off the bounds,
+#: start with a small barrier parameter)
+WARM_START_IPOPT = {'tol': 1e-8, 'warm_start_bound_push': 1e-9, 'warm_start_mult_bound_push': 1e-9,
+                    'warm_start_slack_bound_push': 1e-9, 'mu_init': 1e-4}
 
 
 def machine() -> str:
@@ -41,9 +54,11 @@ def main() -> int:
     ap.add_argument('--mode', choices=('orthosis', 'healthy'), default='orthosis')
     ap.add_argument('--steps', type=int, default=0, help='limit the steps (0: the whole file)')
     ap.add_argument('--params', default=None, help='controller parameters YAML (overrides)')
-    ap.add_argument('--ipopt-samples', type=int, default=12,
-                    help='visited states the ipopt baseline solves (evenly spaced; each takes '
-                         'seconds on the orthosis model; 0: RTI only)')
+    ap.add_argument('--peer-steps', type=int, default=20,
+                    help='consecutive visited states the warm-started ipopt peers solve (0: RTI '
+                         'only)')
+    ap.add_argument('--jit', action='store_true',
+                    help='also the ipopt peer with the NLP compiled to C (a long C build)')
     args = ap.parse_args()
 
     print('machine:', machine())
@@ -73,34 +88,47 @@ def main() -> int:
     loop.run(n, timed)
     rti = np.array(rti_ms)
     print(f'RTI MPC (this package)   : {stats(rti)}', flush=True)
-    if args.ipopt_samples <= 0:
+    if args.peer_steps <= 0:
         return 0
-
-    t_build = time.perf_counter()
-    nlp = IpoptMpc(model, params)
-    print(f'ipopt NLP built in {time.perf_counter() - t_build:.1f} s')
-    ip_ms, agree, ip_fail = [], [], 0
-    picks = np.unique(np.linspace(0, len(visited) - 1, max(1, args.ipopt_samples)).astype(int))
-    for i in picks:
-        t, x, u_prev, u_rti = visited[i]
-        window = ref.window(t, params.horizon_steps, params.dt_s)
-        nlp.reset()                 # samples are far apart: start from the rollout each time
-        t0 = time.perf_counter()
-        r = nlp.solve(x, window, u_prev=u_prev)
-        ip_ms.append((time.perf_counter() - t0) * 1e3)
-        ip_fail += not r.ok
-        if r.ok:
-            agree.append(abs(r.u - u_rti))
-    ip = np.array(ip_ms)
+    # consecutive steps from the first heel strike on, where a warm start has a previous solution
+    first = next((i for i, v in enumerate(visited) if setup.cycles and v[0] >= setup.cycles[0][0]),
+                 0)
+    picks = np.arange(first, min(len(visited), first + args.peer_steps + 1))
     du_step = ctrl.limits.du_max_m_s * params.dt_s
-    print(f'RTI at the same samples  : {stats(rti[picks])}')
-    print(f'casadi + ipopt (nlpsol)  : {stats(ip)}   failures {ip_fail}')
-    print(f'ratio ipopt / RTI        : median {np.median(ip) / np.median(rti):8.1f} x   '
-          f'p99 {np.percentile(ip, 99) / np.percentile(rti, 99):8.1f} x')
-    agree_arr = np.array(agree)
-    print(f'first move |u_RTI - u_ipopt|: median {np.median(agree_arr) * 1e6:.1f} um, p95 '
-          f'{np.percentile(agree_arr, 95) * 1e6:.1f} um (speed limit per step '
-          f'{du_step * 1e6:.0f} um)')
+    print(f'peers: steps {picks[0]}..{picks[-1]} (t = {visited[picks[0]][0]:.2f}..'
+          f'{visited[picks[-1]][0]:.2f} s), the first solve cold, the others warm-started')
+    print(f'RTI at the same steps    : {stats(rti[picks[1:]])}')
+    peers = [('casadi + ipopt, warm, VM', {})]
+    if args.jit:
+        peers.append(('casadi + ipopt, warm, jit C', {'jit': True, 'compiler': 'shell',
+                                                       'jit_options': {'flags': ['-O1']}}))
+    for name, options in peers:
+        t_build = time.perf_counter()
+        nlp = IpoptMpc(model, params, ipopt_options=WARM_START_IPOPT, nlpsol_options=options)
+        print(f'{name}: NLP built in {time.perf_counter() - t_build:.1f} s', flush=True)
+        ip_ms, agree, fails, cold_ms = [], [], 0, 0.0
+        for j, i in enumerate(picks):
+            t, x, u_prev, u_rti = visited[i]
+            window = ref.window(t, params.horizon_steps, params.dt_s)
+            t0 = time.perf_counter()
+            r = nlp.solve(x, window, u_prev=u_prev)
+            ms = (time.perf_counter() - t0) * 1e3
+            if j == 0:
+                cold_ms = ms
+                continue
+            ip_ms.append(ms)
+            fails += not r.ok
+            if r.ok:
+                agree.append(abs(r.u - u_rti))
+        ip = np.array(ip_ms)
+        print(f'{name:25s}: {stats(ip)}   failures {fails}   (cold first solve {cold_ms:.0f} ms)')
+        print(f'  ratio to RTI           : median {np.median(ip) / np.median(rti[picks[1:]]):8.1f} x'
+              f'   p99 {np.percentile(ip, 99) / np.percentile(rti[picks[1:]], 99):8.1f} x')
+        if agree:
+            agree_arr = np.array(agree)
+            print(f'  first move |u_RTI - u_ipopt|: median {np.median(agree_arr) * 1e6:.1f} um, '
+                  f'p95 {np.percentile(agree_arr, 95) * 1e6:.1f} um (speed limit per step '
+                  f'{du_step * 1e6:.0f} um)', flush=True)
     print(f'target p99 <= 1 ms: {"met" if np.percentile(rti, 99) <= 1.0 else "NOT met"} '
           f'(p99 {np.percentile(rti, 99):.3f} ms)')
     return 0

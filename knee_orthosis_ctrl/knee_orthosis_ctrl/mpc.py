@@ -687,7 +687,11 @@ class IpoptMpc:
     """
 
     def __init__(self, model: Any, params: ControllerParams, rom: RomLimits | None = None,
-                 ipopt_options: dict | None = None, expand: bool = True) -> None:
+                 ipopt_options: dict | None = None, expand: bool = True,
+                 nlpsol_options: dict | None = None) -> None:
+        """``ipopt_options``: ipopt's own options over the defaults (``tol`` 1e-9, warm start
+        of the initial point); ``nlpsol_options``: casadi ``nlpsol`` options over the defaults
+        (e.g. ``{'jit': True, 'compiler': 'shell'}``: the NLP's functions compiled to C)."""
         self.problem = pb = _Problem(model, params, rom)
         N, nx, nw = pb.N, pb.nx, pb.nw
         Xv = ca.MX.sym('X', nx, N + 1)
@@ -716,6 +720,7 @@ class IpoptMpc:
                                 'print_time': False, 'error_on_fail': False, 'expand': expand}
         if ipopt_options:
             opts['ipopt'].update(ipopt_options)
+        opts.update(nlpsol_options or {})
         self._solver = ca.nlpsol('mpc_ipopt', 'ipopt', nlp, opts)
         self._rollout = pb.F.mapaccum(N)
         self._z: NDArray | None = None
