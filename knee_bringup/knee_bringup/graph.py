@@ -63,6 +63,8 @@ CONTRACT_TOPICS: dict[str, str] = {
 #: the mocap node's lock-step timeout in a launched run, s (the launcher waits that long for a
 #: stalled chain before it calls the run over)
 LOCKSTEP_TIMEOUT_S = 5.0
+#: the recorder's node name; the mocap node waits for it on every topic (``wait_for_node``)
+RECORDER_NODE = 'recorder_node'
 #: the controller's status topic (one stamped message per controller step).
 STATUS_TOPIC = '/knee/controller_status'
 #: the model node's validity status (on change, and once per second of plant time).
@@ -159,7 +161,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
     return optional + [
         NodeSpec(
             key='recorder', package='knee_bringup', executable='recorder_node',
-            name='recorder_node',
+            name=RECORDER_NODE,
             param_files=(('knee_bringup', 'config/recorder.yaml'),),
             parameters={'use_sim_time': True, 'bag_path': Arg('bag_path'),
                         'storage_id': Arg('bag_format')},
@@ -202,7 +204,9 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
                         'fast_rate_hz': Arg('fast_rate_hz'), 'publish_clock': True,
                         'qos_depth': 1000, 'lockstep': Arg('lockstep'),
                         'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S, 'repeat': Arg('repeat'),
-                        'wait_for_subscribers': Arg('wait_for_subscribers')},
+                        'wait_for_subscribers': Arg('wait_for_subscribers'),
+                        # the recorder takes every topic: each of them matched before frame 0
+                        'wait_for_node': RECORDER_NODE},
             publishes=('/mocap/vicon/joint_states', '/mocap/imu/joint_states', '/mocap/events',
                        '/clock'),
             # lock-step: the next frame goes out once the plant has answered the last one

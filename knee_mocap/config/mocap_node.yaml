@@ -17,6 +17,8 @@ mocap_node:
     fast_rate_hz: 0.0           # pacing of fast mode, frames/s (0 = unlimited)
     loop: false
     wait_for_subscribers: 0     # start only when this many subscribers match /mocap/vicon/joint_states
+    wait_for_node: ''           # and this node (the recorder) is matched on every replayed topic
+    wait_for_node_timeout_s: 15.0   # for at most this long, then a warning
     publish_clock: false        # also publish /clock in real-time replay
     lockstep: false             # fast mode: each frame after the plant answered the previous one
     lockstep_topic: /knee/joint_states

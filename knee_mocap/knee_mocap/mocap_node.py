@@ -73,6 +73,10 @@ BUNDLED_RECORDING = 'PiG_Motion3_FF.c3d'
 #: how long the replay waits, once every publisher has its subscribers, for the rest of the
 #: subscriptions the ROS graph shows on its topics to match (s)
 MATCH_GRACE_S = 3.0
+#: default of ``wait_for_node_timeout_s``: how long the replay waits for the ``wait_for_node``
+#: node (the recorder) to show a matched subscription on every topic of the replay (s); then it
+#: starts with a warning naming the topics
+NODE_MATCH_TIMEOUT_S = 15.0
 
 
 def bundled_recording() -> Path:
@@ -302,6 +306,7 @@ def make_node_class() -> type:
             super().__init__(NODE_NAME, **kwargs)
             self._lock_sub = None
             self._basic_matched_at: float | None = None   # _all_matched: when the counts first held
+            self._warned_node = False
             self._declare()
             g = self.get_parameter
             depth = int(g('qos_depth').value)
@@ -341,6 +346,8 @@ def make_node_class() -> type:
             self._loop = bool(g('loop').value)
             self._passes = int(g('repeat').value)
             self._wait_n = int(g('wait_for_subscribers').value)
+            self._wait_node = str(g('wait_for_node').value)
+            self._wait_node_timeout_s = float(g('wait_for_node_timeout_s').value)
             self._publish_clock = self._fast or bool(g('publish_clock').value)
             fast_rate = float(g('fast_rate_hz').value)
             s = self._streams
@@ -412,6 +419,12 @@ def make_node_class() -> type:
                                        'increasing; loop overrides)', 'int', 1, 1000000))
             p('wait_for_subscribers', 0, _descriptor(
                 f'start only when this many subscribers match {VICON_TOPIC}', 'int', 0, 1000))
+            p('wait_for_node', '', _descriptor(
+                'with wait_for_subscribers: also wait until this node (by name; the recorder) has a '
+                'matched subscription on every topic of the replay (empty: no such wait)', 'str'))
+            p('wait_for_node_timeout_s', NODE_MATCH_TIMEOUT_S, _descriptor(
+                'longest wait for wait_for_node, s (then the replay starts with a warning)', 'float',
+                0.0, 600.0))
             p('publish_clock', False, _descriptor('publish /clock in real-time replay too'))
             p('lockstep', False, _descriptor(
                 'fast mode: publish each frame once lockstep_topic carries a message stamped after '
@@ -532,14 +545,37 @@ def make_node_class() -> type:
             now = time.monotonic()
             if self._basic_matched_at is None:
                 self._basic_matched_at = now
+            kinetics = [pub for pubs in self._pub_kin.values() for pub in pubs.values()]
+            pubs = [self._wait_pub, *others, *kinetics]
             if now - self._basic_matched_at < MATCH_GRACE_S:
-                kinetics = [pub for pubs in self._pub_kin.values() for pub in pubs.values()]
-                for pub in [self._wait_pub, *others, *kinetics]:
+                for pub in pubs:
                     if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(pub.topic_name)):
                         return False
+            # the recorder found on one topic may not yet be on another (its endpoints are
+            # discovered one by one: a CI run recorded 291 of 293 /clock messages)
+            if self._wait_node:
+                missing = self._not_subscribed_by(self._wait_node, pubs)
+                if missing and now - self._basic_matched_at < self._wait_node_timeout_s:
+                    return False
+                if missing and not self._warned_node:
+                    self._warned_node = True
+                    self.get_logger().warn(
+                        f'{self._wait_node} has no matched subscription on {", ".join(missing)} '
+                        f'after {self._wait_node_timeout_s:g} s: starting the replay without it')
             # lock-step: the answers must be able to reach us too, or the plant's answer to
             # frame 0 is lost before discovery matches it and the run stalls one timeout
             return self._lock_sub is None or self._lock_sub.get_publisher_count() >= 1
+
+        def _not_subscribed_by(self, node: str, pubs: list[Any]) -> list[str]:
+            """The topics of ``pubs`` on which ``node`` shows no subscription yet, or whose
+            subscriptions are not all matched."""
+            out = []
+            for pub in pubs:
+                infos = self.get_subscriptions_info_by_topic(pub.topic_name)
+                if (not any(i.node_name == node for i in infos)
+                        or pub.get_subscription_count() < len(infos)):
+                    out.append(pub.topic_name)
+            return out
 
         def _lockstep_next(self) -> None:
             """Publish the next published frame (skipping frames not valid in any stream)."""

@@ -164,6 +164,48 @@ def test_fast_replay_delivers_every_frame_in_order(ros, streams, tmp_path) -> No
     assert 'end of recording' in out
 
 
+def test_the_replay_waits_for_the_named_node_on_every_topic(ros, streams, tmp_path) -> None:
+    """``wait_for_node`` (the recorder in a launched graph): the replay starts once that node is
+    matched on every topic it publishes, not only on the one ``wait_for_subscribers`` counts (a
+    CI run's recorder, found on the Vicon topic first, lost 2 of 293 ``/clock`` messages).  A node
+    subscribed to the Vicon stream only is waited for ``wait_for_node_timeout_s``, then named with
+    each topic it lacks, and the replay goes on; a node subscribed to every topic gets all."""
+    others = Collector(ros, 'test_mocap_others')       # one subscriber on every topic
+    half = rclpy.create_node('half_recorder', context=ros)
+    got: list = []
+    half.create_subscription(JointState, VICON_TOPIC, got.append, QOS)
+    others.ex.add_node(half)
+    proc = start_node(tmp_path, 'fast:=true', 'wait_for_subscribers:=2', 'qos_depth:=2000',
+                      'wait_for_node:=half_recorder', 'wait_for_node_timeout_s:=1.0')
+    n = streams.time_s.size
+    try:
+        others.spin_until(lambda: len(got) >= n, timeout_s=60.0)
+    finally:
+        out = stop_node(proc)
+        others.ex.remove_node(half)
+        half.destroy_node()
+        others.close()
+    assert len(got) == n, out
+    warning = [line for line in out.splitlines() if 'half_recorder has no matched subscription' in line]
+    assert len(warning) == 1, out
+    for topic in (IMU_TOPIC, EVENTS_TOPIC, CLOCK_TOPIC, '/mocap/left/ankle_wrench'):
+        assert topic in warning[0], warning[0]
+    assert VICON_TOPIC + ',' not in warning[0]
+    # the whole recorder (this collector: every topic but the kinetics ones, which it does not take)
+    col = Collector(ros, 'whole_recorder')
+    proc = start_node(tmp_path, 'fast:=true', 'wait_for_subscribers:=1', 'qos_depth:=2000',
+                      'wait_for_node:=whole_recorder', 'wait_for_node_timeout_s:=1.0',
+                      'kinetics:=false')
+    try:
+        ok = col.spin_until(lambda: min(len(col.msgs[t]) for t in (VICON_TOPIC, CLOCK_TOPIC))
+                            >= n, timeout_s=60.0)
+    finally:
+        out = stop_node(proc)
+        col.close()
+    assert ok and len(col.msgs[VICON_TOPIC]) == n, out
+    assert 'no matched subscription' not in out, out
+
+
 def test_lockstep_waits_for_each_answer_and_reports_a_missing_one(ros, streams, tmp_path) -> None:
     """Lock-step: frame k+1 only after a /knee/joint_states stamped after frame k; an answer that
     never comes is waited for lockstep_timeout_s, then reported, and the replay goes on."""
