@@ -64,7 +64,8 @@ def _unraisable(unraisable: 'sys.UnraisableHookArgs') -> None:
     """``sys.unraisablehook``: a stop's ``KeyboardInterrupt`` that Python could not raise
     (it came inside a callback whose exceptions are ignored) is not printed; the stop is sent
     again a moment later, from a thread, so that it interrupts the main thread outside that
-    callback.  Anything else is Python's own report."""
+    callback.  Once a stop has come, the rest is not printed either (the finalizers of objects
+    the stop left half-built); before it, Python's own report."""
     stop = _STOP
     if isinstance(unraisable.exc_value, KeyboardInterrupt) and stop.signals:
         stop.raised = False
@@ -72,6 +73,11 @@ def _unraisable(unraisable: 'sys.UnraisableHookArgs') -> None:
         timer = threading.Timer(REDELIVER_DELAY_S, os.kill, (os.getpid(), signum))
         timer.daemon = True
         timer.start()
+        return
+    if stop.signals:
+        # after a stop, the ``__del__`` of an object the stop interrupted half-built (an rclpy
+        # Executor stopped inside its ``__init__`` lacks attributes its ``__del__`` reads):
+        # part of the stop, as quiet as the rest of it
         return
     sys.__unraisablehook__(unraisable)
 # the launcher starts nodes with these blocked (process_group hold_stop_signals): one that came

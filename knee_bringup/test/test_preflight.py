@@ -288,12 +288,43 @@ def main():
 '''
 
 
+#: a node module whose import is stopped inside an object's ``__init__``: the half-built object's
+#: ``__del__`` then fails (as an rclpy Executor stopped in its ``__init__`` did in a CI run:
+#: "Exception ignored in: Executor.__del__ ... AttributeError: ... '_sigint_gc'")
+HALF_BUILT_NODE = '''
+import os
+import signal
+
+
+class _Executor:
+    def __init__(self):
+        os.kill(os.getpid(), signal.SIG)
+        for _ in range(100000):            # the stop interrupts here
+            pass
+        self._sigint_gc = None
+
+    def __del__(self):
+        if self._sigint_gc is not None:   # AttributeError on the half-built object
+            pass
+
+
+_Executor()
+
+
+def main():
+    print('node started', flush=True)
+    return 0
+'''
+
+
+@pytest.mark.parametrize('module', [SWALLOWING_NODE, HALF_BUILT_NODE], ids=['callback', 'half-built'])
 @pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
-def test_a_stop_python_cannot_raise_still_stops_the_node_quietly(tmp_path: Path, sig: str) -> None:
-    """node_process.run: the stop that came inside the callback is not printed, and the node
-    whose stop came while it was imported does not start: status 0, no output at all."""
-    (tmp_path / 'swallowing_node.py').write_text(SWALLOWING_NODE.replace('signal.SIG)',
-                                                                         f'signal.{sig})'))
+def test_a_stop_python_cannot_raise_still_stops_the_node_quietly(tmp_path: Path, sig: str,
+                                                                 module: str) -> None:
+    """node_process.run: the stop that came inside the callback is not printed, nor the failing
+    finalizer of an object the stop left half-built, and the node whose stop came while it was
+    imported does not start: status 0, no output at all."""
+    (tmp_path / 'swallowing_node.py').write_text(module.replace('signal.SIG)', f'signal.{sig})'))
     code = ('import sys; from knee_bringup.node_process import run; '
             "sys.exit(run('swallowing_node', 'main'))")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
