@@ -97,7 +97,8 @@ def main() -> int:
     du_step = ctrl.limits.du_max_m_s * params.dt_s
     print(f'peers: steps {picks[0]}..{picks[-1]} (t = {visited[picks[0]][0]:.2f}..'
           f'{visited[picks[-1]][0]:.2f} s), the first solve cold, the others warm-started')
-    print(f'RTI at the same steps    : {stats(rti[picks[1:]])}')
+    rti_peer = rti[picks[1:]]                  # the steps the peers solve warm
+    print(f'RTI at the same steps    : {stats(rti_peer)}')
     peers = [('casadi + ipopt, warm, VM', {})]
     if args.jit:
         peers.append(('casadi + ipopt, warm, jit C', {'jit': True, 'compiler': 'shell',
@@ -122,8 +123,8 @@ def main() -> int:
                 agree.append(abs(r.u - u_rti))
         ip = np.array(ip_ms)
         print(f'{name:25s}: {stats(ip)}   failures {fails}   (cold first solve {cold_ms:.0f} ms)')
-        print(f'  ratio to RTI           : median {np.median(ip) / np.median(rti[picks[1:]]):8.1f} x'
-              f'   p99 {np.percentile(ip, 99) / np.percentile(rti[picks[1:]], 99):8.1f} x')
+        print(f'  ratio to RTI           : median {np.median(ip) / np.median(rti_peer):8.1f} x'
+              f'   p99 {np.percentile(ip, 99) / np.percentile(rti_peer, 99):8.1f} x')
         if agree:
             agree_arr = np.array(agree)
             print(f'  first move |u_RTI - u_ipopt|: median {np.median(agree_arr) * 1e6:.1f} um, '

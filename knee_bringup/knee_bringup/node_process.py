@@ -67,19 +67,16 @@ def _unraisable(unraisable: 'sys.UnraisableHookArgs') -> None:
     callback.  Once a stop has come, the rest is not printed either (the finalizers of objects
     the stop left half-built); before it, Python's own report."""
     stop = _STOP
-    if isinstance(unraisable.exc_value, KeyboardInterrupt) and stop.signals:
+    if not stop.signals:
+        sys.__unraisablehook__(unraisable)
+    elif isinstance(unraisable.exc_value, KeyboardInterrupt):
         stop.raised = False
-        signum = stop.signals[-1]
-        timer = threading.Timer(REDELIVER_DELAY_S, os.kill, (os.getpid(), signum))
+        timer = threading.Timer(REDELIVER_DELAY_S, os.kill, (os.getpid(), stop.signals[-1]))
         timer.daemon = True
         timer.start()
-        return
-    if stop.signals:
-        # after a stop, the ``__del__`` of an object the stop interrupted half-built (an rclpy
-        # Executor stopped inside its ``__init__`` lacks attributes its ``__del__`` reads):
-        # part of the stop, as quiet as the rest of it
-        return
-    sys.__unraisablehook__(unraisable)
+    # else: the ``__del__`` of an object the stop left half-built (an rclpy Executor stopped
+    # inside its ``__init__`` lacks attributes its ``__del__`` reads): part of the stop, as quiet
+    # as the rest of it
 # the launcher starts nodes with these blocked (process_group hold_stop_signals): one that came
 # during the interpreter's start-up is delivered now, to the handler
 signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)

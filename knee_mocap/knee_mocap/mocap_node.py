@@ -547,14 +547,12 @@ def make_node_class() -> type:
                 self._basic_matched_at = now
             kinetics = [pub for pubs in self._pub_kin.values() for pub in pubs.values()]
             pubs = [self._wait_pub, *others, *kinetics]
-            if now - self._basic_matched_at < MATCH_GRACE_S:
-                for pub in pubs:
-                    if pub.get_subscription_count() < len(self.get_subscriptions_info_by_topic(pub.topic_name)):
-                        return False
+            if now - self._basic_matched_at < MATCH_GRACE_S and self._unmatched(pubs):
+                return False
             # the recorder found on one topic may not yet be on another (its endpoints are
             # discovered one by one: a CI run recorded 291 of 293 /clock messages)
             if self._wait_node:
-                missing = self._not_subscribed_by(self._wait_node, pubs)
+                missing = self._unmatched(pubs, self._wait_node)
                 if missing and now - self._basic_matched_at < self._wait_node_timeout_s:
                     return False
                 if missing and not self._warned_node:
@@ -566,14 +564,14 @@ def make_node_class() -> type:
             # frame 0 is lost before discovery matches it and the run stalls one timeout
             return self._lock_sub is None or self._lock_sub.get_publisher_count() >= 1
 
-        def _not_subscribed_by(self, node: str, pubs: list[Any]) -> list[str]:
-            """The topics of ``pubs`` on which ``node`` shows no subscription yet, or whose
-            subscriptions are not all matched."""
+        def _unmatched(self, pubs: list[Any], node: str = '') -> list[str]:
+            """The topics of ``pubs`` whose subscriptions the ROS graph shows are not all
+            matched yet, or (``node`` given) on which that node shows no subscription yet."""
             out = []
             for pub in pubs:
                 infos = self.get_subscriptions_info_by_topic(pub.topic_name)
-                if (not any(i.node_name == node for i in infos)
-                        or pub.get_subscription_count() < len(infos)):
+                if (pub.get_subscription_count() < len(infos)
+                        or (node and not any(i.node_name == node for i in infos))):
                     out.append(pub.topic_name)
             return out
 

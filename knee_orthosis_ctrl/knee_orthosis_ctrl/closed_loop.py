@@ -303,6 +303,13 @@ def _model_section(path: Path | None) -> bool:
     return isinstance(data, dict) and ('model_node' in data or '/**' in data)
 
 
+def _model_params_path(params_path: str | Path | None) -> Path | None:
+    """``params_path`` if it holds the model's parameters (:func:`_model_section`), else None
+    (the knee_model defaults)."""
+    path = Path(params_path) if params_path is not None else None
+    return path if _model_section(path) else None
+
+
 def model_knee_params(params_path: str | Path | None = None, subject: Any = None,
                       side: str = 'left') -> Any:
     """The ``knee_model.params.KneeParams`` of a run: those of the ``model_node`` section of
@@ -311,8 +318,7 @@ def model_knee_params(params_path: str | Path | None = None, subject: Any = None
     :func:`build_model` builds the model of, and where ``knee launch`` takes the body mass of its
     summary from."""
     from knee_model.params import load_knee_params
-    path = Path(params_path) if params_path is not None else None
-    model_path = path if _model_section(path) else None
+    model_path = _model_params_path(params_path)
     if subject is None:
         return load_knee_params(model_path)
     from knee_model.subject import Subject, load_subject, subject_knee_params
@@ -338,8 +344,6 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
     ``params_path`` sets explicitly win over the personalised values.  ``stance``: the model is
     given the foot's load on the shank (:func:`build_loop`), which holds the foot's weight and
     inertia, so its knee has no foot of its own (``knee_model.dynamics.without_foot``)."""
-    path = Path(params_path) if params_path is not None else None
-    model_path = path if _model_section(path) else None
     knee_params = model_knee_params(params_path, subject, side)
     if stance:
         from knee_model.dynamics import without_foot
@@ -348,7 +352,7 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
         from knee_model.dynamics import KneeDynamics
         return KneeDynamics(knee_params)
     from knee_model.orthosis import OrthosisDynamics, load_orthosis_params
-    return OrthosisDynamics(knee_params, load_orthosis_params(model_path))
+    return OrthosisDynamics(knee_params, load_orthosis_params(_model_params_path(params_path)))
 
 
 def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None:
