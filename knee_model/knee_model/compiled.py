@@ -8,9 +8,9 @@ once.  Without a compiler (or if the build fails) the casadi virtual machine is 
 reason is kept in :attr:`CompiledFunction.note`.
 
 :class:`PlantStepper` packs one integration tick (``n`` RK4 steps of ``model.f`` with the input
-held, then every output of ``model.output_function``) into one function called through casadi's
-buffer interface (``Function.buffer``), so a Python call costs well under a microsecond on top of
-the numerical work.
+held, then every output of ``model.output_function``: the loads as their mean over the tick, the
+rest at its end) into one function called through casadi's buffer interface (``Function.buffer``),
+so a Python call costs well under a microsecond on top of the numerical work.
 """
 from __future__ import annotations
 
@@ -138,7 +138,14 @@ class PlantStepper:
     """Integrates a model (``.f``, ``.output_function``, ``.nx``, ``.nu``, ``.nw``) tick by tick.
 
     One :meth:`tick` advances ``substeps`` RK4 steps of ``dt`` with ``u`` and ``w`` held and
-    returns ``(x_next, outputs)``; ``outputs`` follows :attr:`output_names`.
+    returns ``(x_next, outputs)``; ``outputs`` follows :attr:`output_names`.  The outputs named in
+    :attr:`mean_output_names` (``model.period_mean_output_names``: the loads, accelerations and
+    powers, :func:`knee_model.dynamics.period_mean_outputs`) are their mean over the tick
+    (trapezoidal rule over the substep ends, the tick's start with the new input included), as a
+    load cell read through an integrate-and-dump anti-aliasing filter gives them; the others
+    (angles, lengths, rates) are the values at the tick's end.  A length-held stiff muscle makes
+    the acceleration, and every load with it, swing within a command hold (docs/model.md): a value
+    sampled at the hold's end is one point of that swing, the mean is what the hold applies.
     """
 
     def __init__(self, model: Any, substeps: int, compile_c: bool = True, cache_dir: Path | None = None):
@@ -151,13 +158,32 @@ class PlantStepper:
         z = ca.SX.sym('z', nx + nu + nw + 1)
         x, u, w, dt = z[:nx], z[nx:nx + nu], z[nx + nu:nx + nu + nw], z[-1]
         rk4 = rk4_function(model.f, nx, nu, nw)
+        names = tuple(model.output_function.name_out())
+        self.mean_output_names: tuple[str, ...] = tuple(
+            n for n in getattr(model, 'period_mean_output_names', ()) if n in names)
+        mean_idx = [names.index(n) for n in self.mean_output_names]
+
+        def out_vec(xx: Any) -> list[Any]:
+            o = model.output_function(xx, u, w)
+            o = o if isinstance(o, (list, tuple)) else [o]
+            return [ca.vec(e) for e in o]
+
+        def selected(xx: Any) -> Any:
+            o = out_vec(xx)
+            return ca.vertcat(*[o[i] for i in mean_idx])
         xs = x
-        for _ in range(self.substeps):
+        acc = 0.5 * selected(x) if mean_idx else None
+        for k in range(self.substeps):
             xs = rk4(xs, u, w, dt)
-        outs = model.output_function(xs, u, w)
-        outs = outs if isinstance(outs, (list, tuple)) else [outs]
-        y = ca.cse(ca.vertcat(xs, *[ca.vec(o) for o in outs]))
-        self.output_names: tuple[str, ...] = tuple(model.output_function.name_out())
+            if acc is not None and k < self.substeps - 1:
+                acc = acc + selected(xs)
+        outs = out_vec(xs)
+        if acc is not None:
+            mean = (acc + 0.5 * ca.vertcat(*[outs[i] for i in mean_idx])) / self.substeps
+            for j, i in enumerate(mean_idx):
+                outs[i] = mean[j]
+        y = ca.cse(ca.vertcat(xs, *outs))
+        self.output_names: tuple[str, ...] = names
         fn = ca.Function(f'plant_tick_{type(model).__name__.lower()}_{self.substeps}', [z], [y])
         self.compiled = compile_function(fn, cache_dir, opt_flags=FAST_FLAGS, enabled=compile_c)
         self._in = np.zeros(nx + nu + nw + 1)

@@ -226,6 +226,18 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
     return mass, force, kinetic, potential
 
 
+#: unit suffixes of the outputs that are loads (N, N*m, W) or an acceleration (rad/s^2): what the
+#: plant reports as the mean over a publish period (:class:`knee_model.compiled.PlantStepper`)
+PERIOD_MEAN_SUFFIXES: tuple[str, ...] = ('_n', '_nm', '_w', '_rad_s2')
+
+
+def period_mean_outputs(names: tuple[str, ...]) -> tuple[str, ...]:
+    """The outputs among ``names`` that a plant reports as their mean over a publish period (the
+    loads, powers and accelerations, :data:`PERIOD_MEAN_SUFFIXES`); the rest (angles, lengths,
+    rates, the split's margin) are reported at the period's end."""
+    return tuple(n for n in names if n.endswith(PERIOD_MEAN_SUFFIXES))
+
+
 def rk4_function(f: ca.Function, nx: int, nu: int, nw: int, name: str = 'rk4') -> ca.Function:
     """One classical Runge-Kutta step ``(x, u, w, dt) -> x_next`` of ``f(x, u, w)`` (u, w held)."""
     x, u, w, dt = ca.SX.sym('x', nx), ca.SX.sym('u', nu), ca.SX.sym('w', nw), ca.SX.sym('dt')
@@ -389,6 +401,8 @@ class KneeDynamics:
         self.output_function = ca.Function('outputs', [x, u, w], [own[i] for i in range(own.numel())],
                                            ['x', 'u', 'w'], list(self.output_names))
         self.output_vector_function = ca.Function('output_vector', [x, u, w], [own], ['x', 'u', 'w'], ['y'])
+        #: outputs the plant reports as their mean over a publish period (loads, accelerations)
+        self.period_mean_output_names = period_mean_outputs(self.output_names)
         # static set-point: qdd(q, 0, u, w) = 0 solved for u
         pq = ca.SX.sym('pq', 1 + inputs.NW)                     # [q, w]
         res = ca.substitute(qdd, ca.vertcat(x, w), ca.vertcat(pq[0], 0.0, pq[1:]))

@@ -41,7 +41,8 @@ import numpy as np
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
 from knee_model import inputs
-from knee_model.dynamics import Body, PassiveKnee, ankle_generalised_force_sx, lagrange_terms, rk4_function
+from knee_model.dynamics import (Body, PassiveKnee, ankle_generalised_force_sx, lagrange_terms, period_mean_outputs,
+                                 rk4_function)
 from knee_model.linkage import cross2, rot
 from knee_model.params import NODE_NAME, ParamSpec, default_config_yaml, read_yaml
 
@@ -859,6 +860,10 @@ class OrthosisDynamics:
         self.output_names = tuple(ORTHOSIS_OUTPUT_NAMES) + tuple(k for k in outs if k not in ORTHOSIS_OUTPUT_NAMES)
         self.output_function = ca.Function('outputs', [x, u, w], [outs[k] for k in self.output_names],
                                            ['x', 'u', 'w'], list(self.output_names))
+        #: True when output_function holds the knee's outputs too (the plant then reads every
+        #: output from its compiled tick, the loads as their mean over the period)
+        self.outputs_complete = self._knee_in_function
+        self.period_mean_output_names = period_mean_outputs(self.output_names) if self._knee_in_function else ()
         # lean output set for the MPC's constraints (knee_orthosis_ctrl.mpc): motor torque within
         # the peak torque; the strap forces get the controller's comfort limit there.
         self.constraint_output_names = ('motor_torque_nm', 'thigh_strap_force_n', 'shank_strap_force_n')

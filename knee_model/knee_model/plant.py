@@ -373,7 +373,8 @@ class Plant:
         return CommandCheck(True)
 
     def advance(self) -> dict[str, float]:
-        """Integrate one publish period; returns the outputs at the new state (checked against
+        """Integrate one publish period; returns the outputs (the loads as their mean over the
+        period, :class:`knee_model.compiled.PlantStepper`; the rest at the new state), checked against
         the validity bounds: :attr:`valid`, :attr:`validity`).  A non-finite new state is
         rejected: the last valid state and its outputs are kept."""
         x, y = self.stepper.tick(self.x, self.u, self.w, self.dt_s)
@@ -384,7 +385,7 @@ class Plant:
                                             'last valid state kept)')
             return self._outputs
         self.x = x
-        if self.mode == 'healthy':
+        if getattr(self.model, 'outputs_complete', True):
             self._outputs = dict(zip(self.stepper.output_names, (float(v) for v in y)))
         else:
             self._outputs = self.model.outputs(self.x, self.u, self.w)

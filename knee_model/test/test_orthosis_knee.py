@@ -96,6 +96,8 @@ def test_output_function_carries_the_knee_outputs_like_the_numeric_path(model):
 
 
 def test_plant_stepper_integrates_the_orthosis_model(model):
+    """One tick = 10 RK4 substeps; the loads are their trapezoidal mean over the substep states
+    (the tick's start included), the kinematic outputs the values at the tick's end."""
     from knee_model.compiled import PlantStepper
     ps = PlantStepper(model, 10, compile_c=False)
     x = model.initial_state(0.3)
@@ -103,9 +105,21 @@ def test_plant_stepper_integrates_the_orthosis_model(model):
     x1, y = ps.tick(x, np.array([u]), ZERO_W, 0.001)
     assert np.allclose(x1, model.step(x, u, ZERO_W, 0.01), atol=1e-12)
     out = dict(zip(ps.output_names, np.asarray(y).ravel()))
-    ref = model.outputs(x1, u, ZERO_W)
-    assert out['acl_tension_n'] == pytest.approx(ref['acl_tension_n'], abs=1e-9)
-    assert out['shank_strap_force_n'] == pytest.approx(ref['shank_strap_force_n'], rel=1e-12)
+    states = [np.asarray(x, float)]
+    for _ in range(10):
+        states.append(model.step(states[-1], u, ZERO_W, 0.001))
+    samples = [model.outputs(s, u, ZERO_W) for s in states]
+    assert {'acl_tension_n', 'shank_strap_force_n', 'motor_torque_nm', 'knee_flexion_acc_rad_s2'} <= set(
+        ps.mean_output_names)
+    assert not {'hinge_angle_rad', 'knee_flexion_rad', 'screw_length_m'} & set(ps.mean_output_names)
+    for k in ('acl_tension_n', 'shank_strap_force_n', 'motor_torque_nm'):
+        vals = np.array([o[k] for o in samples])
+        mean = (0.5 * vals[0] + vals[1:-1].sum() + 0.5 * vals[-1]) / 10
+        assert out[k] == pytest.approx(mean, rel=1e-9, abs=1e-9), k
+    assert out['hinge_angle_rad'] == pytest.approx(samples[-1]['hinge_angle_rad'], abs=1e-12)
+    assert out['knee_flexion_rad'] == pytest.approx(samples[-1]['knee_flexion_rad'], abs=1e-12)
+    # a load that changes within the tick: the mean is not the end value
+    assert abs(out['motor_torque_nm'] - samples[-1]['motor_torque_nm']) > 1e-6
 
 
 EARLIER_FOUR_BAR = Path(__file__).resolve().parent / 'data' / 'earlier_four_bar.yaml'

@@ -45,6 +45,28 @@ def test_compiled_stepper_matches_vm_and_is_cached(model: KneeDynamics, tmp_path
     assert list(tmp_path.glob('*.so')) == [lib]
 
 
+def test_tick_reports_the_loads_as_their_mean_over_the_period(model: KneeDynamics) -> None:
+    """A length-held quadriceps off its static length makes the knee accelerate and the loads
+    swing within one 10 ms hold: the tick reports the mean acceleration, which must equal the
+    change of rate over the period (trapezoidal rule at 1 kHz: within 0.5 % of it), not the
+    acceleration at the period's end; angles and rates stay the end values."""
+    st = PlantStepper(model, 10, compile_c=False)
+    assert {'knee_flexion_acc_rad_s2', 'quadriceps_tension_n', 'acl_tension_n', 'contact_force_n',
+            'knee_moment_nm'} <= set(st.mean_output_names)
+    assert not {'knee_flexion_rad', 'knee_flexion_rate_rad_s', 'quadriceps_length_m'} & set(st.mean_output_names)
+    x = np.array([0.4, 0.0])
+    u = np.array([model.linkage.pose(0.4).quadriceps_length_m - 0.002])   # 2 mm shorter: extends
+    w = inputs.thigh(0.3, 0.0, 0.0)
+    x1, y = st.tick(x, u, w, 1e-3)
+    out = dict(zip(st.output_names, y))
+    mean_acc = (x1[1] - x[1]) / 0.01
+    end = model.outputs(x1, u, w)
+    assert out['knee_flexion_acc_rad_s2'] == pytest.approx(mean_acc, rel=5e-3)
+    assert abs(end['knee_flexion_acc_rad_s2'] - mean_acc) > 0.05 * abs(mean_acc)   # it swings
+    assert out['knee_flexion_rad'] == x1[0] and out['knee_flexion_rate_rad_s'] == x1[1]
+    assert end['quadriceps_tension_n'] != pytest.approx(out['quadriceps_tension_n'], rel=1e-3)
+
+
 def test_thigh_input_differentiates_a_swing() -> None:
     """A 1 Hz, 20 deg thigh swing sampled at 100 Hz: the filtered acceleration follows
     -A w^2 sin(wt) within the 8 Hz Butterworth's lag."""

@@ -82,9 +82,11 @@ def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
     assert summary['contact_force_peak_bw'] == pytest.approx(
         summary['contact_force_peak_n'] / (80.6 * 9.80665), rel=1e-12)
     # the model's knee moment (muscles + passive tissue, per kg) against the recording's inverse
-    # dynamics over the full cycles: measured RMSE 0.163 N.m/kg, r 0.81 (issue 9 asks 0.05 /
-    # 0.12 N.m/kg; the open-loop consistency with Plug-in Gait's shank meets it,
-    # knee_model/test/test_ground_loads.py; docs/model.md says where the closed loop differs)
-    assert summary['knee_moment_rmse_nm_per_kg'] <= 0.20 and summary['knee_moment_r'] >= 0.75
+    # dynamics over the full cycles, the plant's loads being their means over each control
+    # period: measured RMSE 0.104 N.m/kg, r 0.93 (0.163 / 0.81 sampled at each period's end;
+    # issue 9 asks 0.05 / 0.12 N.m/kg; the open-loop consistency with Plug-in Gait's shank
+    # meets it, knee_model/test/test_ground_loads.py; docs/model.md says where the closed loop
+    # differs)
+    assert summary['knee_moment_rmse_nm_per_kg'] <= 0.13 and summary['knee_moment_r'] >= 0.90
     # without the ground loads the run has no inverse dynamics to compare with: null, not made up
     assert json.loads((air / 'summary.json').read_text())['knee_moment_rmse_nm_per_kg'] is None
