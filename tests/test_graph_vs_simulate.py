@@ -169,6 +169,16 @@ def test_graph_equals_simulate(runs, name: str) -> None:
     assert summary['body_mass_kg'] == offline_summary['body_mass_kg'] > 0.0
     assert summary['model_validity_violations'] == offline_summary['model_validity_violations']
     assert summary['faults'] == offline_summary['faults'] == []
+    # the plant's knee moment against the recording's inverse dynamics: a number in a healthy
+    # stance run (the graph's passive tissue row and the recording's kinetics), the same as
+    # knee simulate's; null where there is none to compare (orthosis mode, no ground loads)
+    for key in ('knee_moment_rmse_nm_per_kg', 'knee_moment_r'):
+        if mode == 'healthy' and stance:
+            assert summary[key] == pytest.approx(offline_summary[key], rel=0.02), key
+        else:
+            assert summary[key] is None and offline_summary[key] is None, key
+    assert np.allclose(g['passive_knee_moment_nm'][ig], s['passive_knee_moment_nm'][is_], equal_nan=True,
+                       rtol=1e-3, atol=1e-3)
 
 
 def _loading_response_contact_bw(run: Path, cycles: list) -> list[float]:

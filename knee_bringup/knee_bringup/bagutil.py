@@ -299,12 +299,14 @@ def joint_outputs(msg: object, rows: Sequence[tuple[str, str, str | None, str | 
 
     ``rows`` is knee_model's table ``(joint, position key, velocity key, effort key)``
     (:data:`knee_model.plant.KNEE_JOINTS`, :data:`knee_model.plant.ORTHOSIS_JOINTS`): the one
-    definition of what the model publishes under which joint name.
+    definition of what the model publishes under which joint name.  An output two rows carry
+    (``knee_flexion_rad``: the position of the knee and of its passive tissue) is the first
+    row's.
     """
     out: dict[str, float] = {}
     for joint, *keys in rows:
         for key, fieldname in zip(keys, ('position', 'velocity', 'effort')):
-            if key is not None:
+            if key is not None and key not in out:
                 out[key] = _joint(msg, joint, fieldname)
     return out
 
@@ -352,7 +354,8 @@ def _number(text: str | None) -> float:
 
 
 def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path: str | Path,
-                     side: str = 'left', body_mass_kg: float | None = None) -> dict[str, object]:
+                     side: str = 'left', body_mass_kg: float | None = None,
+                     inverse_dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, object]:
     """Write ``timeseries.csv``, ``events.csv`` and ``summary.json`` of a launch run from its bag.
 
     One row per ``/knee/joint_states`` message (the plant's rate), at its header time; the
@@ -368,7 +371,11 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     ``recorded_knee_flexion_deg`` is the measured angle interpolated at the row's time.  Values the
     graph did not publish (an older bag without the status topic, a joint missing from a message)
     are written as NaN / ``null``, never made up.  ``body_mass_kg``: the model subject's body
-    mass, for the peaks in body weights (``run_summary.BW_PEAK_KEYS``).  Returns the summary.
+    mass, for the peaks in body weights (``run_summary.BW_PEAK_KEYS``).  ``inverse_dynamics``:
+    ``(time_s, moment)`` of the recording's inverse-dynamics knee moment (N.m/kg,
+    ``knee_orthosis_ctrl.closed_loop.inverse_dynamics_knee_moment``; a ``--stance`` run), written
+    interpolated at the rows' times (NaN outside it or without one) and compared with the plant's
+    moment in the summary as ``knee simulate`` compares them.  Returns the summary.
     """
     from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
     from knee_orthosis_ctrl.run_summary import COLUMNS, summarise, timeseries_columns
@@ -456,6 +463,11 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     if ok.sum() >= 2:
         inside = (t >= mt[ok][0]) & (t <= mt[ok][-1])
         cols['recorded_knee_flexion_deg'][inside] = np.interp(t[inside], mt[ok], mq[ok])
+    cols['inverse_dynamics_knee_moment_nm_per_kg'] = np.full(t.shape, math.nan)
+    if inverse_dynamics is not None:
+        it, im = (np.asarray(a, float) for a in inverse_dynamics)
+        inside = (t >= it[0]) & (t <= it[-1])
+        cols['inverse_dynamics_knee_moment_nm_per_kg'][inside] = np.interp(t[inside], it, im)
     text = {'supervisor_state': supervisor, 'supervisor_reason': reasons}
     names = [c for c in header if not COLUMNS[c].text]
     texts = [text[c] for c in header if COLUMNS[c].text]

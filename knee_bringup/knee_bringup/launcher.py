@@ -168,6 +168,9 @@ class LaunchPlan:
     #: ``--domain`` (None: a domain chosen free for the run) and ``--network``.
     domain: int | None = None
     network: str = DEFAULT_NETWORK
+    #: ``--stance``: the ground loads in the plant (and, in healthy mode, the knee moment
+    #: compared with the recording's inverse dynamics in the summary).
+    stance: bool = False
 
     @property
     def model_params_file(self) -> Path:
@@ -242,7 +245,7 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,
                       args.params.absolute() if args.params else None, specs, bag, subject,
-                      domain, network)
+                      domain, network, bool(getattr(args, 'stance', False)))
 
 
 def write_model_params(plan: LaunchPlan) -> Path | None:
@@ -518,10 +521,13 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     try:
         bag = check_bag(plan.bag_dir)
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
-        from knee_orthosis_ctrl.closed_loop import model_knee_params
+        from knee_orthosis_ctrl.closed_loop import inverse_dynamics_knee_moment, model_knee_params
         mass = model_knee_params(plan.params, plan.subject, plan.side).body_mass_kg
+        moment = (inverse_dynamics_knee_moment(plan.input, plan.side, plan.subject)
+                  if plan.stance and plan.mode == 'healthy' else None)
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
-                                   input_path=plan.input, side=plan.side, body_mass_kg=mass)
+                                   input_path=plan.input, side=plan.side, body_mass_kg=mass,
+                                   inverse_dynamics=moment)
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1

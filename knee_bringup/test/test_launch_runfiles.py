@@ -66,7 +66,8 @@ def _write_bag(path: Path, mode: str) -> None:
             rec.write('/knee/joint_states', ns + 1, _js(
                 t, [row[0] for row in KNEE_JOINTS],  # the joints knee_model publishes
                 [q + OFFSET_RAD, 0.7 * q, 0.11, 0.05, 0.031, 0.034, 0.002],
-                eff=[5.0, 0.0, 400.0 + i, 380.0, 50.0 + 100 * math.sin(t), 20.0, 0.0]))
+                eff=[5.0, 0.0, 400.0 + i, 380.0, 50.0 + 100 * math.sin(t), 20.0, 0.0, math.nan,
+                     -2.0 - 0.1 * i]))
             if mode == 'orthosis':
                 # the controller's status (docs/graph.md); the healthy bag is an older one
                 # without it: its diagnostics must come out NaN / null
@@ -94,17 +95,23 @@ def _write_bag(path: Path, mode: str) -> None:
 def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     bag = tmp_path / 'bag'
     _write_bag(bag, mode)
+    t = 1.0 + np.arange(N) / RATE
+    # the recording's inverse dynamics (N.m/kg, extensor +) over the first half of the run: the
+    # plant's net moment -(muscles + passive)/mass plus 0.01, linear in time (interpolation exact)
+    t_id = np.linspace(t[0] - 0.5 / RATE, t[N // 2 - 1] + 0.5 / RATE, 7)
+    m_id = -(5.0 - 2.0 - 0.1 * (t_id - 1.0) * RATE) / 74.0 + 0.01
     summary = bag_to_run_files(bag, tmp_path, mode=mode, input_path='/data/walk.c3d',
-                               side='left', body_mass_kg=74.0)
+                               side='left', body_mass_kg=74.0,
+                               inverse_dynamics=(t_id, m_id) if mode == 'healthy' else None)
     with (tmp_path / 'timeseries.csv').open(newline='') as fh:
         rows = list(csv.DictReader(fh))
     expected_cols = list(TIMESERIES_COLUMNS) + (
         list(TIMESERIES_ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
-    expected_cols += ['recorded_knee_flexion_deg', 'model_valid', 'knee_moment_nm']
+    expected_cols += ['recorded_knee_flexion_deg', 'model_valid', 'knee_moment_nm',
+                      'passive_knee_moment_nm', 'inverse_dynamics_knee_moment_nm_per_kg']
     assert list(rows[0]) == expected_cols + ['supervisor_state', 'supervisor_reason']
     assert len(rows) == N
     col = {k: np.array([float(r[k]) for r in rows]) for k in expected_cols}
-    t = 1.0 + np.arange(N) / RATE
     assert col['time_s'] == pytest.approx(t, abs=1e-9)
     q_deg = np.degrees([_q(x) for x in t])
     assert col['knee_flexion_deg'] == pytest.approx(q_deg + math.degrees(OFFSET_RAD), abs=1e-6)
@@ -116,6 +123,19 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     assert np.isnan(col['contact_force_n']).all()  # knee_model does not publish it: not made up
     assert col['tibia_ap_translation_mm'] == pytest.approx(2.0)
     assert col['knee_moment_nm'] == pytest.approx(5.0)        # the knee row's effort
+    assert col['passive_knee_moment_nm'] == pytest.approx(-2.0 - 0.1 * np.arange(N))   # its row's
+    # the inverse dynamics where given (interpolated at the rows' times, NaN outside it); the
+    # summary compares the plant's moment with it as knee simulate does
+    ident = col['inverse_dynamics_knee_moment_nm_per_kg']
+    if mode == 'healthy':
+        ok = col['time_s'] <= t_id[-1]
+        assert ok.sum() == N // 2
+        assert ident[ok] == pytest.approx(np.interp(col['time_s'][ok], t_id, m_id), abs=1e-6)
+        assert np.isnan(ident[~ok]).all()
+        assert summary['knee_moment_rmse_nm_per_kg'] == pytest.approx(0.01, abs=1e-6)
+        assert summary['knee_moment_r'] == pytest.approx(1.0, abs=1e-6)
+    else:
+        assert np.isnan(ident).all() and summary['knee_moment_rmse_nm_per_kg'] is None
     # the loads in body weights over the subject's weight; the contact is not there: null
     assert summary['body_mass_kg'] == 74.0
     assert summary['quadriceps_tension_peak_bw'] == pytest.approx(

@@ -41,6 +41,9 @@ KNEE_JOINTS: tuple[tuple[str, str, str | None, str | None], ...] = (
     ('tibia_ap_translation', 'tibia_ap_translation_m', None, None),
     # addition to the contract (docs/graph.md): position = plateau gap (m), effort = contact N
     ('tibiofemoral_contact', 'plateau_gap_m', None, 'contact_force_n'),
+    # addition: position = knee flexion (rad), effort = the passive tissue's knee moment (N*m,
+    # flexion +): with the knee_flexion row's muscle moment, the plant's net knee moment
+    ('knee_passive_tissue', 'knee_flexion_rad', None, 'passive_moment_nm'),
 )
 #: /orthosis/joint_states rows.
 ORTHOSIS_JOINTS: tuple[tuple[str, str, str | None, str | None], ...] = (

@@ -22,7 +22,7 @@ from knee_model.dynamics import KneeDynamics
 from knee_model.model_node import KNEE_TOPIC, QUAD_CMD_TOPIC, VICON_TOPIC, make_node_class
 
 EXPECTED = ['knee_flexion', 'patella_flexion', 'quadriceps', 'patellar_ligament', 'acl', 'pcl',
-            'tibia_ap_translation', 'tibiofemoral_contact']
+            'tibia_ap_translation', 'tibiofemoral_contact', 'knee_passive_tissue']
 
 
 def _model_and_peer(ctx, peer_name: str, **overrides):

@@ -648,6 +648,29 @@ def recorded_reference(rec: Any, angles: Any, side: str, rom: RomLimits, stance:
     return RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
 
 
+def inverse_dynamics_knee_moment(input_path: str | Path, side: str, subject: Any = None
+                                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(time_s, moment)`` of the recording's inverse-dynamics knee moment of ``side`` (N.m/kg,
+    extensor +; NaN where undefined): what a ``--stance`` run's plant moment is compared with
+    (:attr:`RecordedReference.inverse_dynamics_knee_moment_nm_per_kg`, built as :func:`build_loop`
+    builds it, with ``subject``'s Plug-in Gait measurements if given); the graph's run files
+    take it from here.  ``None`` when the recording has no kinetics for ``side``."""
+    from knee_mocap.angles import compute_knee_angles
+    from knee_mocap.recording import load_recording
+    from knee_model.subject import Subject, load_subject
+
+    subj = None if subject is None else subject if isinstance(subject, Subject) else load_subject(subject)
+    rec = load_recording(Path(input_path))
+    angles = compute_knee_angles(rec, **recording_subject(subj))
+    try:
+        # the range of motion clips the reference angle only, not the moment
+        ref = recorded_reference(rec, angles, side, RomLimits(-math.pi, math.pi), True, subj, input_path)
+    except ValueError:
+        return None
+    moment = ref.inverse_dynamics_knee_moment_nm_per_kg
+    return None if moment is None else (np.asarray(ref.time_s, float), np.asarray(moment, float))
+
+
 def build_loop(mode: str, input_path: str | Path, side: str = 'left',
                params_path: str | Path | None = None, compile: bool = True,
                t_end_s: float | None = None, subject: Any = None,

@@ -111,8 +111,8 @@ TIMESERIES: tuple[Column, ...] = (
     # (flexion +), and the recording's inverse dynamics (extensor +, per kg of the recorded
     # subject; stance runs of knee simulate, NaN where the recording's kinetics are undefined)
     Column('knee_moment_nm', 'N·m', 'knee_moment_nm', contract=False),
-    Column('passive_knee_moment_nm', 'N·m', 'passive_moment_nm', contract=False, launch=False),
-    Column('inverse_dynamics_knee_moment_nm_per_kg', 'N·m/kg', contract=False, launch=False),
+    Column('passive_knee_moment_nm', 'N·m', 'passive_moment_nm', contract=False),
+    Column('inverse_dynamics_knee_moment_nm_per_kg', 'N·m/kg', contract=False),
 )
 COLUMNS: Mapping[str, Column] = {c.name: c for c in TIMESERIES}
 #: the agreed columns of every run, those an orthosis-mode run adds, and the additions.
@@ -306,7 +306,10 @@ def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tupl
     for key, n_key in BW_PEAK_KEYS.items():
         peak = summary.get(n_key)
         summary[key] = None if peak is None or weight_n is None else peak / weight_n
-    summary.update(knee_moment_agreement(series, in_cycles & valid, body_mass_kg))
+    # the muscles' and passive tissue's moment is the knee's whole moment in healthy mode only
+    # (in orthosis mode the orthosis's straps carry it)
+    summary.update(knee_moment_agreement(series, in_cycles & valid,
+                                         body_mass_kg if mode == 'healthy' else None))
     summary['peaks_over'] = ('full gait cycles, valid plant samples' if cycles
                              else 'the whole run (no full gait cycle), valid plant samples')
     summary.update({'model_validity_violations': int(np.sum(~valid)),

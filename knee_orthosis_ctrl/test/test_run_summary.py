@@ -100,5 +100,9 @@ def test_knee_moment_agreement_against_inverse_dynamics() -> None:
     orthosis = dict(series, knee_moment_nm=np.full(T.size, np.nan))
     assert summarise(orthosis, 'orthosis', [(0.5, 1.5)], body_mass_kg=m)[
         'knee_moment_rmse_nm_per_kg'] is None
+    # an orthosis run's plant reports its passive knee's moments (muscles 0): the orthosis
+    # carries the rest, so there is still nothing to compare
+    assert summarise(dict(series, knee_moment_nm=np.zeros(T.size)), 'orthosis', [(0.5, 1.5)],
+                     body_mass_kg=m)['knee_moment_rmse_nm_per_kg'] is None
     no_id = {k: v for k, v in series.items() if k != 'inverse_dynamics_knee_moment_nm_per_kg'}
     assert summarise(no_id, 'healthy', [(0.5, 1.5)], body_mass_kg=m)['knee_moment_r'] is None
