@@ -17,8 +17,8 @@ from knee_mocap.events import GaitEvent, full_cycles
 from knee_mocap.events import normalise_cycles as _mocap_normalise_cycles
 from knee_orthosis_ctrl.run_summary import cycles_mask
 
-from knee_bringup.runfiles import (LOADS, RECORDED_KNEE, REFERENCE_KNEE, SIMULATED_KNEE,
-                                   RunData)
+from knee_bringup.runfiles import (INVERSE_DYNAMICS_KNEE_MOMENT, LOADS, MODEL_KNEE_MOMENT, RECORDED_KNEE,
+                                   REFERENCE_KNEE, SIMULATED_KNEE, RunData)
 
 #: The two knee errors of a run, each under one name in every output (``knee launch``, ``knee
 #: demo``, ``knee report``, summary.json): against the reference the controller tracked (the
@@ -215,7 +215,9 @@ class RunAnalysis:
     ``cycles_from_events`` is False when the run's side has fewer than two heel strikes inside the
     run; the whole run is then analysed as one window (and the normalised curves span the run).
     ``normalised`` and ``load_peaks`` hold the knee angles and every load column the run has
-    with finite values (cycles holding NaN are left out of the curves).
+    with finite values (cycles holding NaN are left out of the curves); ``normalised`` also the
+    model's and the inverse dynamics' knee moments where the run compares them
+    (:func:`model_knee_moment_nm_per_kg`).
     """
 
     run: RunData
@@ -224,6 +226,13 @@ class RunAnalysis:
     errors: list[CycleError]
     normalised: dict[str, NormalisedCycles] = field(default_factory=dict)
     load_peaks: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def has_knee_moment(self) -> bool:
+        """Whether the run compares the plant's knee moment with inverse dynamics (curves of
+        both in :attr:`normalised`)."""
+        return (MODEL_KNEE_MOMENT.column in self.normalised
+                and INVERSE_DYNAMICS_KNEE_MOMENT.column in self.normalised)
 
     @property
     def measured_column(self) -> str:
@@ -291,6 +300,20 @@ def valid_loads(run: RunData, column: str) -> np.ndarray:
     return values
 
 
+def model_knee_moment_nm_per_kg(run: RunData) -> np.ndarray | None:
+    """The plant's knee moment per kg, extensor + (:data:`MODEL_KNEE_MOMENT`), where the run can
+    be compared with the recording's inverse dynamics: a healthy run with the muscle and passive
+    moment columns, the inverse dynamics somewhere finite and the subject's body mass in its
+    summary; ``None`` otherwise.  Invalid plant samples are NaN (:func:`valid_loads`)."""
+    needed = ('knee_moment_nm', 'passive_knee_moment_nm', INVERSE_DYNAMICS_KNEE_MOMENT.column)
+    mass = run.summary.get('body_mass_kg')
+    if (run.mode != 'healthy' or not isinstance(mass, (int, float)) or not mass > 0
+            or not all(run.has(c) and run.column(c).dtype.kind == 'f' for c in needed)
+            or not np.isfinite(run.column(INVERSE_DYNAMICS_KNEE_MOMENT.column)).any()):
+        return None
+    return -(valid_loads(run, 'knee_moment_nm') + valid_loads(run, 'passive_knee_moment_nm')) / float(mass)
+
+
 def analyse_run(run: RunData, points: int = NORMALISED_POINTS) -> RunAnalysis:
     """Cycles from the run's heel strikes (its ``side``), knee errors per cycle, curves, peaks."""
     t = run.time_s
@@ -313,6 +336,15 @@ def analyse_run(run: RunData, points: int = NORMALISED_POINTS) -> RunAnalysis:
                     q.column)), windows, points, skip_non_finite=True)
             except ValueError:  # NaN in every cycle: no curve, the peaks table still says so
                 pass
+    moment = model_knee_moment_nm_per_kg(run)
+    if moment is not None:
+        for q, values in ((MODEL_KNEE_MOMENT, moment),
+                          (INVERSE_DYNAMICS_KNEE_MOMENT, run.column(INVERSE_DYNAMICS_KNEE_MOMENT.column))):
+            try:
+                normalised[q.column] = normalise_cycles(t, values, windows, points, skip_non_finite=True)
+            except ValueError:  # undefined in every cycle
+                normalised.pop(MODEL_KNEE_MOMENT.column, None)
+                break
     peaks = {col: cycle_peaks(t, v, cycles) for col, v in loads.items() if np.isfinite(v).any()}
     return RunAnalysis(run=run, cycles=cycles, cycles_from_events=from_events, errors=errors,
                        normalised=normalised, load_peaks=peaks)

@@ -26,7 +26,8 @@ from matplotlib.figure import Figure
 
 from knee_bringup.metrics import (NORMATIVE_KNEE_FLEXION_DEG, NORMATIVE_KNEE_FLEXION_PCT,
                                   VS_RECORDING, NormalisedCycles, RunAnalysis)
-from knee_bringup.runfiles import LOADS, REFERENCE_KNEE, SIMULATED_KNEE, Quantity
+from knee_bringup.runfiles import (INVERSE_DYNAMICS_KNEE_MOMENT, LOADS, MODEL_KNEE_MOMENT, REFERENCE_KNEE,
+                                   SIMULATED_KNEE, Quantity)
 
 #: thesis colours: measured (mocap) blue solid, simulation red dashed (Figures 7.3 / 7.5).
 MEASURED_STYLE = {'color': 'tab:blue', 'linestyle': '-', 'linewidth': 1.6}
@@ -177,6 +178,38 @@ def plot_knee_cycle(analysis: RunAnalysis, path: Path,
                     others: Sequence[RunAnalysis] = ()) -> Path:
     """Write :func:`knee_cycle_figure` to ``path`` (PNG)."""
     return _save(knee_cycle_figure(analysis, others), path)
+
+
+def knee_moment_figure(analysis: RunAnalysis) -> Figure:
+    """The plant's knee moment per kg (muscles + passive tissue) against the recording's inverse
+    dynamics over the gait cycle, mean ± SD, with the summary's RMSE and r in the title."""
+    if not analysis.has_knee_moment:
+        raise ValueError(f'{analysis.run.path}: no knee moment to compare (a healthy run with the '
+                         'ground loads has one)')
+    run = analysis.run
+    fig = Figure(figsize=(8, 4.5), layout='constrained')
+    ax = fig.subplots()
+    ref = analysis.normalised[INVERSE_DYNAMICS_KNEE_MOMENT.column]
+    sim = analysis.normalised[MODEL_KNEE_MOMENT.column]
+    _band(ax, ref.percent, ref, 'inverse dynamics (recording)', **MEASURED_STYLE)
+    _band(ax, sim.percent, sim, f'model ({run.mode}): muscles + passive', **SIMULATED_STYLE)
+    ax.axhline(0.0, color='0.6', linewidth=0.8)
+    ax.set_xlim(0, 100)
+    ax.set_xlabel('gait cycle (% from heel strike)' if analysis.cycles_from_events
+                  else 'run (% of duration; no gait events found)')
+    ax.set_ylabel(f'knee moment ({axis_label(MODEL_KNEE_MOMENT)})')
+    rmse_v, r_v = run.summary.get('knee_moment_rmse_nm_per_kg'), run.summary.get('knee_moment_r')
+    agreement = (f': RMSE {rmse_v:.3f} N·m/kg, r {r_v:.2f}'
+                 if isinstance(rmse_v, float) and isinstance(r_v, float) else '')
+    ax.set_title(f'{run.side} knee moment over the gait cycle{agreement}', fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc='best')
+    return fig
+
+
+def plot_knee_moment(analysis: RunAnalysis, path: Path) -> Path:
+    """Write :func:`knee_moment_figure` to ``path`` (PNG)."""
+    return _save(knee_moment_figure(analysis), path)
 
 
 def loads_figure(analyses: Sequence[RunAnalysis]) -> Figure:

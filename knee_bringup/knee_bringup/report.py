@@ -31,7 +31,7 @@ from knee_bringup.export import (write_cycle_table, write_knee_mot, write_normal
 from knee_bringup.metrics import (NORMALISED_POINTS, PEAK_VS_REFERENCE_KEY, RMSE_VS_RECORDING_KEY,
                                   RMSE_VS_REFERENCE_KEY, VS_RECORDING, VS_REFERENCE, RunAnalysis,
                                   analyse_run)
-from knee_bringup.plots import plot_drift, plot_knee_cycle, plot_knee_time, plot_loads
+from knee_bringup.plots import plot_drift, plot_knee_cycle, plot_knee_moment, plot_knee_time, plot_loads
 from knee_bringup.runfiles import LOADS, SIMULATED_KNEE, RunData, load_run
 
 HELP = ('plots, tables and exports from a run directory: per-cycle knee RMSE and peak error, '
@@ -54,6 +54,7 @@ FILES = {
     'knee_time_png': 'report_knee_time.png',
     'knee_cycle_png': 'report_knee_cycle.png',
     'loads_png': 'report_loads.png',
+    'knee_moment_png': 'report_knee_moment.png',
     'drift_png': 'report_drift.png',
     'animation_gif': 'animation.gif',
 }
@@ -287,6 +288,20 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
         f"![loads over the gait cycle]({files['loads_png']})",
         '',
     ]
+    if 'knee_moment_png' in files:
+        lines += [
+            '## Knee moment: the model against inverse dynamics',
+            '',
+            "The plant's muscle and passive knee moment per kg of the model's subject"
+            f" ({_fmt(_num(s.get('body_mass_kg')), 1)} kg), extensor positive, against the"
+            " recording's inverse dynamics over the full gait cycles: RMSE"
+            f" {_fmt(_num(s.get('knee_moment_rmse_nm_per_kg')), 3)} N·m/kg"
+            f" (`knee_moment_rmse_nm_per_kg`), r {_fmt(_num(s.get('knee_moment_r')))}"
+            ' (`knee_moment_r`).',
+            '',
+            f"![knee moment over the gait cycle]({files['knee_moment_png']})",
+            '',
+        ]
     lines += session_section(analysis, files)
     if compare is not None:
         lines += [
@@ -331,7 +346,8 @@ def write_report(run: RunData, out: Path, compare: RunData | None = None,
         from knee_bringup.animation import RunScenes, animate_run
         scene_at = RunScenes.from_params_file(params_file)
     prepare_out_dir(out)
-    files = {k: v for k, v in FILES.items() if animation or k != 'animation_gif'}
+    files = {k: v for k, v in FILES.items() if (animation or k != 'animation_gif')
+             and (analysis.has_knee_moment or k != 'knee_moment_png')}
     steps = ['analyse', 'figures', 'tables', 'summary']
     with tqdm(total=len(steps) + (1 if animation else 0), desc='knee report', unit='step',
               file=sys.stderr, disable=not progress) as bar:
@@ -353,6 +369,8 @@ def _write_files(analysis: RunAnalysis, comp: RunAnalysis | None, out: Path,
     plot_knee_cycle(analysis, out / files['knee_cycle_png'], others)
     plot_loads(sorted([analysis, *others], key=lambda a: a.run.mode), out / files['loads_png'])
     plot_drift(analysis, out / files['drift_png'])
+    if 'knee_moment_png' in files:
+        plot_knee_moment(analysis, out / files['knee_moment_png'])
     bar.update()
     write_cycle_table(out / files['cycles_csv'], analysis.errors,
                       {f'{col}_peak': peaks.tolist() for col, peaks in analysis.load_peaks.items()})

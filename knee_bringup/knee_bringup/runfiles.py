@@ -282,3 +282,14 @@ LOADS: tuple[Quantity, ...] = (
     Quantity('pcl_tension_n', 'PCL tension', 'N', sign='tension ≥ 0'),
     Quantity('quadriceps_tension_n', 'quadriceps tension', 'N', sign='tension ≥ 0'),
 )
+
+#: the knee moment per kg of the model's subject, extensor + (healthy runs with the ground loads):
+#: the plant's muscles and passive tissue (derived by the report from ``knee_moment_nm``,
+#: ``passive_knee_moment_nm`` and the summary's ``body_mass_kg``, as
+#: ``knee_orthosis_ctrl.run_summary.knee_moment_agreement`` does), and the recording's inverse
+#: dynamics it is compared with.
+MODEL_KNEE_MOMENT = Quantity('model_knee_moment_nm_per_kg', 'knee moment of the model (muscles + passive)',
+                             'N·m/kg', sign='+ = extensor')
+INVERSE_DYNAMICS_KNEE_MOMENT = Quantity('inverse_dynamics_knee_moment_nm_per_kg',
+                                        "knee moment, the recording's inverse dynamics", 'N·m/kg',
+                                        sign='+ = extensor')

@@ -242,6 +242,34 @@ def test_healthy_run_alone_reports_without_orthosis_loads(runs) -> None:
     assert summary['report_knee_rmse_vs_recording_deg'] == pytest.approx(
         summary['report_knee_rmse_deg'], abs=1e-6)
     assert not (out / 'animation.gif').exists()
+    # no ground loads, no inverse dynamics: no knee-moment figure, and the report says nothing of it
+    assert not (out / 'report_knee_moment.png').exists()
+    assert 'Knee moment' not in (out / 'report.md').read_text()
+
+
+def test_stance_run_reports_the_knee_moment_against_inverse_dynamics(runs) -> None:
+    """A healthy run with the ground loads: the report draws the plant's knee moment against the
+    recording's inverse dynamics over the cycle and quotes the summary's agreement.  The inverse
+    dynamics' curve is walking's (an extensor peak of 0.3-1.0 N*m/kg in loading response, 0-25 %:
+    Vicon's LKneeMoment of this walk peaks at +0.63 at 11 %), the model's follows it (r >= 0.9
+    between the mean curves)."""
+    stance = runs['healthy'].parent / 'healthy_stance'
+    simulate('healthy', BUNDLED_C3D, stance, SIDE, compile=False, stance=True)
+    out = stance.parent / 'report_healthy_stance'
+    res = _knee(str(stance), '--out', str(out), '--no-animation')
+    assert res.returncode == 0, res.stderr
+    assert (out / 'report_knee_moment.png').stat().st_size > 0
+    rows = _csv(out / 'normalised.csv')
+    pct = np.array([float(r['percent_cycle']) for r in rows])
+    model = np.array([float(r['model_knee_moment_nm_per_kg_mean']) for r in rows])
+    ident = np.array([float(r['inverse_dynamics_knee_moment_nm_per_kg_mean']) for r in rows])
+    early = pct <= 25.0
+    assert 0.3 <= ident[early].max() <= 1.0
+    assert np.corrcoef(model, ident)[0, 1] >= 0.9
+    summary = json.loads((stance / 'summary.json').read_text())
+    text = (out / 'report.md').read_text()
+    assert f"RMSE {summary['knee_moment_rmse_nm_per_kg']:.3f} N·m/kg" in text
+    assert f"r {summary['knee_moment_r']:.2f}" in text
 
 
 def test_figures_say_what_they_draw(runs) -> None:
