@@ -167,6 +167,9 @@ def test_graph_equals_simulate(runs, name: str) -> None:
         assert summary[key] == pytest.approx(offline_summary[key], rel=0.05, abs=0.05), key
     # the loads in body weights are over the model subject's weight, the same in both runs
     assert summary['body_mass_kg'] == offline_summary['body_mass_kg'] > 0.0
+    # the patient's quadriceps: healthy by default, none in the orthosis's passive knee
+    assert summary['quadriceps_strength'] == offline_summary['quadriceps_strength'] == (
+        1.0 if mode == 'healthy' else 0.0)
     assert summary['model_validity_violations'] == offline_summary['model_validity_violations']
     assert summary['faults'] == offline_summary['faults'] == []
     # the plant's knee moment against the recording's inverse dynamics: a number in a healthy

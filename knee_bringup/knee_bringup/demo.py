@@ -41,6 +41,7 @@ MODES = ('healthy', 'orthosis')
 SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ('cycles', 'full gait cycles', '{:d}'),
     ('body_mass_kg', "model subject's body mass [kg]", '{:.1f}'),
+    ('quadriceps_strength', 'quadriceps strength [of healthy]', '{:.2f}'),
     *((key, f'{label} [deg]', '{:.2f}') for label, key in KNEE_ERROR_ROWS),
     ('commands_total', 'commands', '{:d}'),
     ('commands_out_of_limits', 'commands out of limits', '{:d}'),

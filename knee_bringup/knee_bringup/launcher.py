@@ -521,8 +521,10 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     try:
         bag = check_bag(plan.bag_dir)
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
-        from knee_orthosis_ctrl.closed_loop import inverse_dynamics_knee_moment, model_knee_params
-        mass = model_knee_params(plan.params, plan.subject, plan.side).body_mass_kg
+        from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_knee_params,
+                                                    quadriceps_strength)
+        knee_params = model_knee_params(plan.params, plan.subject, plan.side)
+        mass = knee_params.body_mass_kg
         moment = (inverse_dynamics_knee_moment(plan.input, plan.side, plan.subject)
                   if plan.stance and plan.mode == 'healthy' else None)
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
@@ -531,18 +533,17 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1
-    extra: dict[str, object] = {}
+    extra: dict[str, object] = {'quadriceps_strength': quadriceps_strength(plan.mode, knee_params)}
     if plan.subject is not None:
         from knee_model.subject import load_subject
         extra['subject'] = {'name': load_subject(plan.subject).name, 'file': str(plan.subject)}
     if network is not None:
         extra['ros_network'] = network.as_dict()
-    if extra:
-        summary.update(extra)
-        path = plan.out_dir / 'summary.json'
-        data = json.loads(path.read_text(encoding='utf-8'))
-        data.update(extra)
-        path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
+    summary.update(extra)
+    path = plan.out_dir / 'summary.json'
+    data = json.loads(path.read_text(encoding='utf-8'))
+    data.update(extra)
+    path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     print(f'[launch] wrote {plan.out_dir}/summary.json, timeseries.csv, events.csv', flush=True)
     from knee_bringup.metrics import KNEE_ERROR_ROWS
     shown = [('duration_s', 'duration_s'), ('cycles', 'cycles')] + [

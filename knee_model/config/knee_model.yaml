@@ -72,6 +72,9 @@ model_node:
     quadriceps_stiffness_n_m: 500000.0
     quadriceps_damping_n_s_m: 15000.0
     quadriceps_max_force_n: 6000.0
+    # the patient: the fraction of quadriceps_max_force_n the muscle can give (1 healthy, 0.3 a
+    # weak quadriceps; walking asks about 15 % of it in loading response, docs/model.md)
+    quadriceps_strength: 1.0
     hamstring_max_force_n: 3000.0
     force_smoothing_n: 5.0
     quadriceps_max_speed_m_s: 0.5        # set-point rate limit: 400 deg/s swing x ~60 mm arm = 0.42 m/s (ANCHORS gait)

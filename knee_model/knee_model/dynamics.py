@@ -354,7 +354,9 @@ class KneeDynamics:
         arm_h = -ca.jacobian(lh, q)
         servo = p.quadriceps_stiffness_n_m * (lq - u) + p.quadriceps_damping_n_s_m * arm_q * qd
         s = p.force_smoothing_n
-        f_q = smooth_min(softplus(servo, s), p.quadriceps_max_force_n, s)
+        # the patient's strength scales the limit; none at all: no quadriceps force
+        f_max = p.quadriceps_strength * p.quadriceps_max_force_n
+        f_q = smooth_min(softplus(servo, s), f_max, s) if f_max > 0 else 0 * q
         f_h = smooth_min(softplus(-servo, s), p.hamstring_max_force_n, s) if p.hamstring_max_force_n > 0 else 0 * q
         if not self.actuated:
             f_q, f_h, servo = 0 * q, 0 * q, 0 * q

@@ -168,6 +168,8 @@ class KneeParams:
     quadriceps_stiffness_n_m: float
     quadriceps_damping_n_s_m: float
     quadriceps_max_force_n: float
+    #: the patient's quadriceps strength: the fraction of quadriceps_max_force_n it can give (1)
+    quadriceps_strength: float
     hamstring_max_force_n: float
     force_smoothing_n: float
     quadriceps_max_speed_m_s: float
@@ -303,6 +305,8 @@ PARAMETER_SPECS: dict[str, ParamSpec] = {
     'quadriceps_stiffness_n_m': ParamSpec('quadriceps servo stiffness on the length error, N/m', 0.0, 1e8),
     'quadriceps_damping_n_s_m': ParamSpec('quadriceps servo damping on the length rate, N*s/m', 0.0, 1e7),
     'quadriceps_max_force_n': ParamSpec('quadriceps maximum tension, N', 1.0, 1e5),
+    'quadriceps_strength': ParamSpec("patient's quadriceps strength: fraction of quadriceps_max_force_n "
+                                     'the muscle can give (1 healthy), 1', 0.0, 1.0),
     'hamstring_max_force_n': ParamSpec('hamstring maximum tension, N', 0.0, 1e5),
     'force_smoothing_n': ParamSpec('softplus width of the pull-only muscle forces, N', 1e-3, 1e3),
     'quadriceps_max_speed_m_s': ParamSpec('rate limit of the quadriceps length set-point (du_max), m/s',

@@ -333,6 +333,13 @@ def model_body_mass_kg(model: Any) -> float:
     return float(knee.body_mass_kg)
 
 
+def quadriceps_strength(mode: str, knee_params: Any) -> float:
+    """The patient's quadriceps strength in a run of ``mode`` (the summary's
+    ``quadriceps_strength``): the knee parameters' in healthy mode, 0 in orthosis mode (the knee
+    is passive there)."""
+    return float(knee_params.quadriceps_strength) if mode == 'healthy' else 0.0
+
+
 def build_model(mode: str, params_path: str | Path | None = None, subject: Any = None,
                 side: str = 'left', stance: bool = False) -> Any:
     """The model object of ``mode`` with the knee_model parameters of ``params_path`` (if it has
@@ -807,6 +814,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
         'controller': {'rate_hz': params.rate_hz, 'horizon_steps': params.horizon_steps,
                        'qp_solver': params.qp_solver},
         'subject': subject_info,
+        'quadriceps_strength': quadriceps_strength(
+            mode, getattr(controller.model, 'knee_params', None) or controller.model.params),
     })
     if exogenous is not None:
         summary['exogenous_inputs'] = exogenous

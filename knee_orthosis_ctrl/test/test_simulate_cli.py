@@ -90,3 +90,30 @@ def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
     assert summary['knee_moment_rmse_nm_per_kg'] <= 0.13 and summary['knee_moment_r'] >= 0.90
     # without the ground loads the run has no inverse dynamics to compare with: null, not made up
     assert json.loads((air / 'summary.json').read_text())['knee_moment_rmse_nm_per_kg'] is None
+
+
+def test_a_weak_quadriceps_lets_the_knee_sag_in_loading_response(tmp_path: Path) -> None:
+    """``quadriceps_strength`` (the patient): the quadriceps gives at most that fraction of its
+    healthy maximum (6000 N for the reference subject).  Walking asks about 830 N (0.14 of it)
+    of the reference subject's quadriceps in loading response, so at 0.1 (600 N) the muscle
+    saturates as the body's weight comes on and the knee sags into flexion there (measured: at
+    most 24.7 and 7.1 deg more flexion than recorded, at 22 and 18 % of the cycles), while the rest,
+    which asks less, is tracked as before (within 0.5 deg)."""
+    import numpy as np
+    params = tmp_path / 'weak.yaml'
+    params.write_text('model_node:\n  ros__parameters:\n    quadriceps_strength: 0.1\n')
+    out = tmp_path / 'weak'
+    assert main(['simulate', '--stance', '--params', str(params), '--out', str(out),
+                 '--no-compile']) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['quadriceps_strength'] == 0.1 and summary['commands_out_of_limits'] == 0
+    data = np.genfromtxt(out / 'timeseries.csv', delimiter=',', names=True, dtype=None,
+                         encoding=None)
+    t, err, quad = data['time_s'], data['knee_error_deg'], data['quadriceps_tension_n']
+    assert quad.max() <= 600.0 + 5.0          # the limit, within the force smoothing (5 N)
+    for a, b in summary['cycle_windows_s']:
+        early = (t >= a) & (t < a + 0.3 * (b - a))
+        late = (t >= a + 0.35 * (b - a)) & (t < b)
+        assert err[early].max() >= 3.0, err[early].max()          # sags into flexion
+        assert quad[early].max() >= 590.0                          # at its limit
+        assert np.abs(err[late]).max() <= 0.5
