@@ -156,6 +156,17 @@ def _sig(x: float) -> str:
     return f'{x:.3g}' if math.isfinite(x) else 'n/a'
 
 
+def _in_body_weights(analysis: RunAnalysis, column: str) -> str:
+    """' (x.xx BW)': the mean cycle peak of a load the summary gives in body weights too
+    (``run_summary.BW_PEAK_KEYS``: quadriceps, contact), over the model subject's weight; ''
+    for the other loads or without a body mass."""
+    from knee_orthosis_ctrl.run_summary import BW_PEAK_KEYS, STANDARD_GRAVITY_M_S2
+    mass = analysis.run.summary.get('body_mass_kg')
+    if f'{column[:-2]}_peak_n' not in BW_PEAK_KEYS.values() or not isinstance(mass, (int, float)) or mass <= 0:
+        return ''
+    return f' ({float(np.mean(analysis.load_peaks[column])) / (mass * STANDARD_GRAVITY_M_S2):.2f} BW)'
+
+
 def _mean_sd(values: np.ndarray) -> str:
     """Mean ± SD (n − 1) to three significant digits; the value alone for one cycle."""
     v = np.asarray(values, dtype=float)
@@ -271,8 +282,8 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
     for q in LOADS:
         if not any(q.column in a.load_peaks for a in runs):
             continue
-        cells = [(_mean_sd(a.load_peaks[q.column]) + f' {q.unit}') if q.column in a.load_peaks
-                 else '—' for a in runs]
+        cells = [(_mean_sd(a.load_peaks[q.column]) + f' {q.unit}' + _in_body_weights(a, q.column))
+                 if q.column in a.load_peaks else '—' for a in runs]
         lines.append(f'| {q.label} | ' + ' | '.join(cells) + ' |')
     empty = [q.label for q in LOADS for a in runs
              if a.run.has(q.column) and q.column not in a.load_peaks]

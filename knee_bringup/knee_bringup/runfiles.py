@@ -281,6 +281,7 @@ LOADS: tuple[Quantity, ...] = (
     Quantity('acl_tension_n', 'ACL tension', 'N', sign='tension ≥ 0'),
     Quantity('pcl_tension_n', 'PCL tension', 'N', sign='tension ≥ 0'),
     Quantity('quadriceps_tension_n', 'quadriceps tension', 'N', sign='tension ≥ 0'),
+    Quantity('contact_force_n', 'tibiofemoral contact force', 'N', sign='compression ≥ 0'),
 )
 
 #: the knee moment per kg of the model's subject, extensor + (healthy runs with the ground loads):

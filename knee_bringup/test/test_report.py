@@ -270,6 +270,20 @@ def test_stance_run_reports_the_knee_moment_against_inverse_dynamics(runs) -> No
     text = (out / 'report.md').read_text()
     assert f"RMSE {summary['knee_moment_rmse_nm_per_kg']:.3f} N·m/kg" in text
     assert f"r {summary['knee_moment_r']:.2f}" in text
+    # the loads table gives the quadriceps and the contact in body weights too (mean cycle peak
+    # over the model subject's weight, the reference subject's 80.6 kg here): a contact peak of
+    # 2-3.5 BW, as instrumented implants measure in walking (Kutzner 2010: 2.5-3 BW; measured
+    # 2.46 BW, the mean of the right knee's two cycles)
+    peaks = _csv(out / 'cycles.csv')
+    weight_n = summary['body_mass_kg'] * 9.80665
+    for column, label in (('contact_force_n', 'tibiofemoral contact force'),
+                          ('quadriceps_tension_n', 'quadriceps tension')):
+        bw = np.mean([float(r[f'{column}_peak']) for r in peaks]) / weight_n
+        row = next(line for line in text.splitlines() if line.startswith(f'| {label} |'))
+        assert f'({bw:.2f} BW)' in row, row
+        if column == 'contact_force_n':
+            assert 2.0 <= bw <= 3.5
+    assert 'BW' not in next(line for line in text.splitlines() if line.startswith('| ACL tension |'))
 
 
 def test_figures_say_what_they_draw(runs) -> None:
