@@ -43,6 +43,7 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy.clock import Clock, ClockType
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -210,6 +211,9 @@ def main(args: list[str] | None = None) -> int:
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():                         # a real failure, not the shutdown race (a callback
+            raise                              # publishing as SIGINT invalidated the context)
     except (RecorderError, OSError) as exc:
         print(f'recorder_node: error: {exc}', file=sys.stderr)
         status = 2

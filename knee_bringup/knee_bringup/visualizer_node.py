@@ -18,6 +18,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -124,6 +125,9 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():                         # a real failure, not the shutdown race (a callback
+            raise                              # publishing as SIGINT invalidated the context)
     except (ValueError, OSError) as exc:
         print(f'{NODE_NAME}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
         status = 2

@@ -711,6 +711,7 @@ def main(args: list[str] | None = None) -> None:
 
     import rclpy
     from rclpy.exceptions import ParameterException
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
@@ -720,6 +721,9 @@ def main(args: list[str] | None = None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():                         # a real failure, not the shutdown race (a callback
+            raise                              # publishing as SIGINT invalidated the context)
     except (ValueError, OSError, ParameterException) as exc:
         # bad file or parameter: one line naming it, exit status 2 (no traceback)
         print(f'mocap_node: {" ".join(str(exc).split())}', file=sys.stderr)

@@ -442,9 +442,9 @@ class KneeDynamics:
         return ca.Function(f'knee_trajectory_{int(n_steps)}{suffix}', [x0, U, W, h], [out],
                            ['x0', 'U', 'W', 'dt'], ['X'])
 
-    def initial_state(self, q_rad: float) -> np.ndarray:
-        """State at rest at flexion ``q_rad``."""
-        return np.array([float(q_rad), 0.0])
+    def initial_state(self, q_rad: float, rate_rad_s: float = 0.0) -> np.ndarray:
+        """State at flexion ``q_rad`` moving at ``rate_rad_s`` (at rest by default)."""
+        return np.array([float(q_rad), float(rate_rad_s)])
 
     def input_for_static(self, q_rad: float, w: np.ndarray | None = None) -> np.ndarray:
         """Set-point (m) that holds the knee at rest at ``q_rad`` (femur motion ``w``)."""

@@ -12,8 +12,9 @@ Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
   ``publish_rate_hz``, stamped with the plant's time: each timer callback integrates whole publish
   periods up to the node clock (``use_sim_time`` works; the plant never lags the clock);
 * ``lockstep: true`` (the fast replay of ``knee launch``, docs/graph.md): no timer.  The first
-  measured frame starts the plant at rest at its ``<side>_knee_flexion`` (clamped to
-  [``initial_flexion_min_rad``, ``initial_flexion_max_rad``]) at the frame's time and publishes
+  measured frame starts the plant at its ``<side>_knee_flexion`` (clamped to
+  [``initial_flexion_min_rad``, ``initial_flexion_max_rad``]), moving at that row's velocity (at
+  rest where the angle was clamped: the recording's state), at the frame's time and publishes
   that state; each command then integrates one publish period (= the controller's period) with
   the thigh samples stamped up to the period's start, as ``knee simulate`` does, and publishes
   the state at its end.
@@ -264,17 +265,23 @@ def make_node_class() -> type:
 
         def _lockstep_first_frame(self, msg: JointState, t_ns: int) -> None:
             try:
-                q0 = float(msg.position[list(msg.name).index(f'{self.side}_knee_flexion')])
+                k = list(msg.name).index(f'{self.side}_knee_flexion')
+                q0 = float(msg.position[k])
             except (ValueError, IndexError):
-                q0 = math.nan
+                k, q0 = -1, math.nan
+            # the recording's knee rate at that frame: the plant starts in its state
+            qd0 = float(msg.velocity[k]) if 0 <= k < len(msg.velocity) else 0.0
+            qd0 = qd0 if math.isfinite(qd0) else 0.0
             if not math.isfinite(q0):
                 self.get_logger().warn(f'first frame without {self.side}_knee_flexion: starting at the '
                                        'initial_flexion_rad parameter', throttle_duration_sec=5.0)
                 q0 = float(self.get_parameter('initial_flexion_rad').value)
-            q0 = min(max(q0, self._q0_range[0]), self._q0_range[1])
-            self.plant.reset(q0, 0.0)
+            clamped = min(max(q0, self._q0_range[0]), self._q0_range[1])
+            qd0 = qd0 if clamped == q0 else 0.0
+            self.plant.reset(clamped, 0.0, qd0)
             self._t0_ns, self._periods = t_ns, 0
-            self.get_logger().info(f'lockstep: plant at rest at {math.degrees(q0):.2f} deg at t = {t_ns * 1e-9:.3f} s')
+            self.get_logger().info(f'lockstep: plant at {math.degrees(clamped):.2f} deg, '
+                                   f'{math.degrees(qd0):.1f} deg/s at t = {t_ns * 1e-9:.3f} s')
             self._publish_state(self.plant.outputs)
 
         def _hip_velocity(self, msg: JointState) -> tuple[float, float] | None:

@@ -981,9 +981,19 @@ class OrthosisDynamics:
         x = np.array([q_rad, 0.0, sol[0], 0.0, sol[1], 0.0])
         return x, float(sol[2])
 
-    def initial_state(self, q_rad: float, w: np.ndarray | None = None) -> np.ndarray:
-        """Resting state with the knee at q, held statically by the orthosis."""
-        return self.static_equilibrium(q_rad, w)[0]
+    def initial_state(self, q_rad: float, w: np.ndarray | None = None, rate_rad_s: float = 0.0
+                      ) -> np.ndarray:
+        """State with the knee at q held statically by the orthosis; with ``rate_rad_s`` the knee
+        moves at that rate and the hinge and the thigh shell at the rates that keep the static
+        configuration (their equilibrium positions' central difference in q, 1e-4 rad)."""
+        x = self.static_equilibrium(q_rad, w)[0]
+        if rate_rad_s != 0.0:
+            h = 1e-4
+            slope = (self.static_equilibrium(q_rad + h, w)[0] - self.static_equilibrium(q_rad - h, w)[0]) / (2 * h)
+            x = x.copy()
+            x[1::2] = slope[0::2] * float(rate_rad_s)        # the rates of (q, theta, d)
+            x[1] = float(rate_rad_s)
+        return x
 
     def input_for_static(self, q_rad: float, w: np.ndarray | None = None) -> np.ndarray:
         """Screw set-point (m) holding the knee statically at q."""

@@ -293,7 +293,7 @@ class Plant:
 
     def __init__(self, params: KneeParams | None, mode: str = 'healthy', integration_rate_hz: float = 1000.0,
                  publish_rate_hz: float = 250.0, initial_flexion_rad: float = 0.0873,
-                 compile_c: bool = False, model: Any | None = None):
+                 compile_c: bool = False, model: Any | None = None, initial_rate_rad_s: float = 0.0):
         if mode not in MODES:
             raise ValueError(f"mode '{mode}' not one of {', '.join(MODES)}")
         ratio = integration_rate_hz / publish_rate_hz
@@ -314,7 +314,8 @@ class Plant:
             raise ValueError(f'plant: the model {type(model).__name__} does not take the exogenous inputs '
                              f'of knee_model.inputs ({", ".join(inputs.NAMES)})')
         self.w = inputs.zeros()
-        self.x = np.asarray(model.initial_state(float(initial_flexion_rad)), float)
+        self.x = np.asarray(model.initial_state(float(initial_flexion_rad), rate_rad_s=float(initial_rate_rad_s)),
+                            float)
         self.u = np.asarray(model.input_for_static(float(initial_flexion_rad), self.w), float).ravel()
         self.time_s = 0.0
         self.stepper = PlantStepper(model, self.substeps, compile_c=False)
@@ -326,13 +327,14 @@ class Plant:
         if compile_c:
             threading.Thread(target=self._compile, daemon=True, name='plant-compile').start()
 
-    def reset(self, initial_flexion_rad: float, time_s: float = 0.0) -> None:
-        """Start again at rest at ``initial_flexion_rad`` (the static input, femur as ``w``) at
-        plant time ``time_s`` (the model node's lock-step mode: the first measured frame)."""
-        q0 = float(initial_flexion_rad)
-        if not math.isfinite(q0):
-            raise ValueError(f'initial flexion {q0} rad is not finite')
-        self.x = np.asarray(self.model.initial_state(q0), float)
+    def reset(self, initial_flexion_rad: float, time_s: float = 0.0, rate_rad_s: float = 0.0) -> None:
+        """Start again at ``initial_flexion_rad`` moving at ``rate_rad_s`` (the static input,
+        femur as ``w``) at plant time ``time_s`` (the model node's lock-step mode: the first
+        measured frame's angle and rate, so the plant starts in the recording's state)."""
+        q0, qd0 = float(initial_flexion_rad), float(rate_rad_s)
+        if not (math.isfinite(q0) and math.isfinite(qd0)):
+            raise ValueError(f'initial flexion {q0} rad / rate {qd0} rad/s is not finite')
+        self.x = np.asarray(self.model.initial_state(q0, rate_rad_s=qd0), float)
         self.u = np.asarray(self.model.input_for_static(q0, self.w), float).ravel()
         self.time_s = float(time_s)
         self._outputs = self.initial_outputs()

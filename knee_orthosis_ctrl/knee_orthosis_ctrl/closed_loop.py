@@ -720,8 +720,14 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     dt = params.dt_s
     rate_hz = params.rate_hz
     q0 = float(reference.flexion_rad[0])
+    # the plant starts in the recording's state: its angle and rate at the first frame (the rate
+    # the mocap node publishes there, as the model node takes it; none where the range of motion
+    # clipped the angle)
+    qd0 = float(angles.flexion_rate_rad_s[side][0])
+    qd0 = qd0 if math.isfinite(qd0) and q0 == float(angles.flexion_rad[side][0]) else 0.0
     plant = Plant(None, mode=mode, integration_rate_hz=max(1000.0, rate_hz),
-                  publish_rate_hz=rate_hz, initial_flexion_rad=q0, model=model)
+                  publish_rate_hz=rate_hz, initial_flexion_rad=q0, model=model,
+                  initial_rate_rad_s=qd0)
     if compile:
         plant.compile_now()        # the model node's C plant step (docs/graph.md)
     # step times from integer-ns stamps, as the graph carries them (bit-identical to lock-step)

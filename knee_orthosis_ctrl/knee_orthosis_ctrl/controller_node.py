@@ -36,6 +36,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.exceptions import InvalidParameterValueException
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -395,6 +396,9 @@ def main(args: list[str] | None = None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():                         # a real failure, not the shutdown race (a callback
+            raise                              # publishing as SIGINT invalidated the context)
     except (InvalidParameterValueException, ValueError) as exc:
         bad = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     finally:

@@ -185,3 +185,28 @@ def test_orthosis_mode_carries_the_stance_inputs(tmp_path: Path, orthosis) -> No
     assert s['contact_force_peak_n'] > 5.0 * s0['contact_force_peak_n']
     assert s['exogenous_inputs']['signals'] == list(inputs.NAMES)
     assert 'exogenous_inputs' not in s0            # the default run's summary is the graph's
+
+
+def test_the_plant_starts_in_the_recordings_state(healthy) -> None:
+    """The bundled walk's left knee starts at -3.8 deg moving at 68 deg/s: the plant starts there
+    (angle and rate), so the start-up error over the first 0.2 s stays under 0.8 deg (measured
+    0.55 deg; 1.13 deg when it started at rest)."""
+    run = load_run(healthy.out_dir)
+    t, err = run.time_s, run.column('knee_error_deg')
+    assert float(np.max(np.abs(err[t < t[0] + 0.2]))) <= 0.8
+
+
+def test_a_moving_start_keeps_the_orthosis_configuration() -> None:
+    """``initial_state(q, rate_rad_s=...)``: the knee moves at the rate, the hinge and the thigh
+    shell at the rates of their static positions (d theta/dq ~ 1 for the aligned hinge), so the
+    straps start as they sit at rest: the same positions, and the strap forces within 5 N."""
+    from knee_model import inputs
+    from knee_model.orthosis import OrthosisDynamics
+    m = OrthosisDynamics(None)
+    rest, moving = m.initial_state(0.3), m.initial_state(0.3, rate_rad_s=2.0)
+    assert np.allclose(moving[0::2], rest[0::2]) and moving[1] == 2.0
+    assert moving[3] == pytest.approx(2.0, rel=0.05)
+    u = m.input_for_static(0.3)
+    o_rest, o_moving = m.outputs(rest, u, inputs.zeros()), m.outputs(moving, u, inputs.zeros())
+    for k in ('shank_strap_force_n', 'thigh_strap_force_n'):
+        assert abs(o_moving[k] - o_rest[k]) <= 5.0, (k, o_rest[k], o_moving[k])
