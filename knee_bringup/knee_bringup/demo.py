@@ -154,7 +154,12 @@ def run(args: argparse.Namespace) -> int:
     out = free_out_dir(args.out).absolute()
     out.mkdir(parents=True)
     started = time.monotonic()
-    extra, notes = recording_setup(args.input, args.side, out, not args.no_stance, args.subject)
+    try:
+        extra, notes = recording_setup(args.input, args.side, out, not args.no_stance, args.subject)
+    except BaseException:
+        if not any(out.iterdir()):
+            out.rmdir()                # a bad recording leaves no empty demo directory behind
+        raise
     for note in notes:
         print(f'knee demo: {note}', file=sys.stderr, flush=True)
     summaries: dict[str, dict] = {}

@@ -48,3 +48,16 @@ def test_table_shows_the_subject_and_the_knee_moment() -> None:
     row = next(line for line in table.splitlines() if line.startswith('knee moment RMSE'))
     assert row.split()[-2:] == ['0.074', '-']
     assert next(line for line in table.splitlines() if 'body mass' in line).split()[-2:] == ['74.0', '74.0']
+
+
+def test_a_missing_recording_leaves_no_demo_directory(tmp_path: Path) -> None:
+    import argparse
+
+    from knee_bringup.demo import add_arguments, run
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    out = tmp_path / 'demo'
+    args = parser.parse_args(['--input', str(tmp_path / 'missing.c3d'), '--out', str(out)])
+    with pytest.raises(OSError, match='missing.c3d'):
+        run(args)
+    assert not out.exists()
