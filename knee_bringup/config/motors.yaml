@@ -1,28 +1,39 @@
 # Motor catalogue for the orthosis fitting study (knee_bringup.fitting.design.load_motor_catalogue).
-# SI units.  Each entry: peak and continuous torque at the motor shaft (N*m), maximum speed (rad/s),
-# mass (kg, motor alone), rotor inertia (kg*m^2) and where the numbers come from.  The drive
+# SI units.  Each entry: peak torque (the drive's current limit) and continuous torque at the motor
+# shaft (N*m), the torque-speed line at the supply voltage (stall torque N*m, no-load speed rad/s),
+# the torque constant (N*m/A), the drive's speed command limit (rad/s), mass (kg, motor alone),
+# rotor inertia (kg*m^2) and where the numbers come from (knee_model.orthosis.OrthosisDrive).  The drive
 # multiplies the motor torque by belt_ratio * 2*pi / screw_lead_m * ds/dtheta (knee_model.orthosis),
 # so a motor's hinge torque depends on the design; the catalogue stays at the motor shaft.
 # Published figures are those of docs/anchors.md ("Orthosis, interface and actuators");
 # whatever is not there is marked "assumed".
 motors:
   flat_70w:
-    peak_torque_nm: 0.8              # project default motor (knee_model/config/orthosis.yaml), assumed class
-    continuous_torque_nm: 0.2        # assumed (about 1/4 of peak for a flat brushless motor)
-    max_speed_rad_s: 628.0           # 6000 rpm, as knee_model/config/orthosis.yaml
-    mass_kg: 0.35                    # assumed
-    rotor_inertia_kg_m2: 1.81e-5     # as knee_model/config/orthosis.yaml
-    source: "project default drive of knee_model/config/orthosis.yaml (70 W flat brushless class; torque, speed, inertia assumed there); mass and continuous torque assumed"
+    peak_torque_nm: 0.8              # the drive's current limit, as knee_model/config/orthosis.yaml (assumed)
+    continuous_torque_nm: 0.134      # maxon EC 45 flat 70 W, 24 V: nominal torque 134 mN*m
+    stall_torque_nm: 1.69            # same: stall torque 1690 mN*m at 24 V
+    no_load_speed_rad_s: 586.4       # same: 5600 rpm at 24 V
+    torque_constant_nm_a: 0.0404     # same: 40.4 mN*m/A
+    max_speed_rad_s: 628.0           # speed command limit, as knee_model/config/orthosis.yaml
+    mass_kg: 0.35                    # assumed (motor with its encoder and mount)
+    rotor_inertia_kg_m2: 1.81e-5     # same: 181 g*cm^2
+    source: "project default motor of knee_model/config/orthosis.yaml: maxon EC 45 flat 70 W, 24 V winding (catalogue data); current limit and mass assumed"
   osl_class:
     peak_torque_nm: 3.49             # ANCHORS.md Open Source Leg knee: 145 N*m peak / 41.5:1
     continuous_torque_nm: 0.70       # ANCHORS.md Open Source Leg knee: 29 N*m continuous / 41.5:1
+    stall_torque_nm: 7.0             # assumed (twice the current-limited peak)
+    no_load_speed_rad_s: 300.0       # assumed (above the 253 rad/s the knee reaches)
+    torque_constant_nm_a: 0.14       # assumed (outrunner of that torque class)
     max_speed_rad_s: 253.0           # ANCHORS.md Open Source Leg knee: 6.1 rad/s * 41.5
     mass_kg: 0.55                    # assumed
     rotor_inertia_kg_m2: 1.2e-4      # assumed (outrunner of that torque class)
-    source: "ANCHORS.md actuator example: Open Source Leg knee, 41.5:1 (9:1 planetary x 4.61:1 belt), 29 N*m continuous, 145 N*m peak, 6.1 rad/s, referred to the motor shaft by dividing by 41.5; mass and inertia assumed"
+    source: "ANCHORS.md actuator example: Open Source Leg knee, 41.5:1 (9:1 planetary x 4.61:1 belt), 29 N*m continuous, 145 N*m peak, 6.1 rad/s, referred to the motor shaft by dividing by 41.5; torque-speed line, torque constant, mass and inertia assumed"
   compact_40w:
     peak_torque_nm: 0.2              # sized: 0.2 * 0.9 * 2513 rad/m * 0.053 m/rad ~ 24 N*m at the hinge (default drive, 20-60 deg)
     continuous_torque_nm: 0.05       # assumed
+    stall_torque_nm: 0.6             # assumed
+    no_load_speed_rad_s: 900.0       # assumed
+    torque_constant_nm_a: 0.025      # assumed
     max_speed_rad_s: 840.0           # 8000 rpm, assumed
     mass_kg: 0.18                    # assumed
     rotor_inertia_kg_m2: 6.0e-6      # assumed

@@ -24,7 +24,7 @@ from collections.abc import Callable, Collection, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rosbags.interfaces import Connection
@@ -33,6 +33,9 @@ from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys.store import Typestore
 
 from knee_bringup.recorder import BAG_VERSION, CONTRACT_QOS, STORAGE_IDS, jazzy_typestore
+
+if TYPE_CHECKING:
+    from knee_orthosis_ctrl.run_summary import DriveEnvelope
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_FOOTER, _OP_CHUNK, _OP_DATA_END = 0x01, 0x02, 0x06, 0x0F
@@ -355,7 +358,8 @@ def _number(text: str | None) -> float:
 
 def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path: str | Path,
                      side: str = 'left', body_mass_kg: float | None = None,
-                     inverse_dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, object]:
+                     inverse_dynamics: tuple[np.ndarray, np.ndarray] | None = None,
+                     drive: DriveEnvelope | None = None) -> dict[str, object]:
     """Write ``timeseries.csv``, ``events.csv`` and ``summary.json`` of a launch run from its bag.
 
     One row per ``/knee/joint_states`` message (the plant's rate), at its header time; the
@@ -375,7 +379,9 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     ``(time_s, moment)`` of the recording's inverse-dynamics knee moment (N.m/kg,
     ``knee_orthosis_ctrl.closed_loop.inverse_dynamics_knee_moment``; a ``--stance`` run), written
     interpolated at the rows' times (NaN outside it or without one) and compared with the plant's
-    moment in the summary as ``knee simulate`` compares them.  Returns the summary.
+    moment in the summary as ``knee simulate`` compares them.  ``drive``: the orthosis drive
+    (``knee_orthosis_ctrl.closed_loop.model_drive``), for the summary's ``drive`` block of an
+    orthosis run.  Returns the summary.
     """
     from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
     from knee_orthosis_ctrl.run_summary import COLUMNS, summarise, timeseries_columns
@@ -505,7 +511,7 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
                     'model_validity_first_reason': last.get('model_validity_first_reason') or None}
     summary: dict[str, object] = {'mode': mode, 'input': str(input_path), 'side': side}
     summary.update(summarise(cols, mode, cycles, supervisor_state=supervisor, reasons=reasons,
-                             validity=validity, body_mass_kg=body_mass_kg))
+                             validity=validity, body_mass_kg=body_mass_kg, drive=drive))
     summary.update({
         'commands_total': len(series.get(command_topic, [])),
         'commands_out_of_limits': (int(sum(_number(r[1].get('out_of_limits')) == 1

@@ -55,6 +55,8 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ('strap_force_peak_n', 'strap force peak [N]', '{:.1f}'),
     ('screw_force_peak_n', 'screw force peak [N]', '{:.1f}'),
     ('motor_torque_peak_nm', 'motor torque peak [N m]', '{:.3f}'),
+    ('motor_torque_rms_nm', 'motor RMS torque [N m]', '{:.3f}'),
+    ('motor_power_peak_w', 'motor power peak [W]', '{:.0f}'),
 )
 
 
@@ -146,6 +148,11 @@ def format_summary(summaries: dict[str, dict]) -> str:
             value = summaries[m].get(key)
             cells.append(f'{"-":>12}' if value is None else f'{fmt.format(value):>12}')
         lines.append(f'{label:<{width}}' + ''.join(cells))
+    for m in modes:
+        drive = summaries[m].get('drive')
+        if isinstance(drive, dict):
+            binding = ', '.join(drive.get('binding') or []) or 'none'
+            lines.append(f'{m}: drive limits that bind: {binding} (report: the drive section)')
     return '\n'.join(lines)
 
 

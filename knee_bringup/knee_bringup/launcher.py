@@ -521,15 +521,16 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     try:
         bag = check_bag(plan.bag_dir)
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
-        from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_knee_params,
-                                                    quadriceps_strength)
+        from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_drive,
+                                                    model_knee_params, quadriceps_strength)
         knee_params = model_knee_params(plan.params, plan.subject, plan.side)
         mass = knee_params.body_mass_kg
         moment = (inverse_dynamics_knee_moment(plan.input, plan.side, plan.subject)
                   if plan.stance and plan.mode == 'healthy' else None)
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
                                    input_path=plan.input, side=plan.side, body_mass_kg=mass,
-                                   inverse_dynamics=moment)
+                                   inverse_dynamics=moment,
+                                   drive=model_drive(plan.params) if plan.mode == 'orthosis' else None)
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1

@@ -40,6 +40,10 @@ KNEE_ERROR_ROWS: tuple[tuple[str, str], ...] = (
 #: default number of points of a time-normalised cycle (0, 1, ..., 100 %).
 NORMALISED_POINTS = 101
 
+#: loading response: the first double support, 0-12 % of the gait cycle (Perry & Burnfield 2010),
+#: where a knee the orthosis cannot hold sags.
+LOADING_RESPONSE_PCT: tuple[float, float] = (0.0, 12.0)
+
 #: Schwartz et al. 2008 normative knee flexion over the gait cycle (ANCHORS.md "Gait"):
 #: percent of cycle -> degrees.  Shown as a reference in the time-normalised plots.
 NORMATIVE_KNEE_FLEXION_PCT: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
@@ -238,6 +242,26 @@ class RunAnalysis:
     def measured_column(self) -> str:
         """Column of the measured knee angle (see :attr:`RunData.measured_column`)."""
         return self.run.measured_column
+
+    @property
+    def has_drive(self) -> bool:
+        """Whether the run's summary compares its motor with the drive's ratings (an orthosis run
+        with summary.json ``drive``) and the run has the motor's columns."""
+        return (isinstance(self.run.summary.get('drive'), dict) and self.run.has('motor_torque_nm')
+                and self.run.has('motor_speed_rad_s'))
+
+    def loading_response_sag(self) -> tuple[float, float] | None:
+        """The largest excess flexion of the mean simulated knee over the mean measured one in
+        loading response (:data:`LOADING_RESPONSE_PCT`): ``(degrees, percent of the cycle)``;
+        ``None`` without both curves."""
+        sim, meas = self.normalised.get(SIMULATED_KNEE.column), self.normalised.get(self.measured_column)
+        if sim is None or meas is None:
+            return None
+        lo, hi = LOADING_RESPONSE_PCT
+        inside = (sim.percent >= lo) & (sim.percent <= hi)
+        excess = (sim.mean - meas.mean)[inside]
+        i = int(np.argmax(excess))
+        return float(excess[i]), float(sim.percent[inside][i])
 
     @property
     def knee_error(self) -> np.ndarray:

@@ -212,6 +212,46 @@ def plot_knee_moment(analysis: RunAnalysis, path: Path) -> Path:
     return _save(knee_moment_figure(analysis), path)
 
 
+def drive_figure(analysis: RunAnalysis) -> Figure:
+    """The motor's operating points over the gait cycles in the torque-speed plane, against the
+    drive's envelope (summary.json ``drive.ratings``: the current limit, the supply voltage's
+    torque-speed line in the driving quadrants, the continuous torque)."""
+    run = analysis.run
+    r = run.summary['drive']['ratings']
+    t_p, t_c, t_s, w0 = (float(r[k]) for k in ('motor_peak_torque_nm', 'motor_continuous_torque_nm',
+                                               'motor_stall_torque_nm', 'motor_no_load_speed_rad_s'))
+    t = run.time_s
+    inside = np.zeros(t.size, bool)
+    for a, b in analysis.cycles:
+        inside |= (t >= a) & (t <= b)
+    w, tau = run.column('motor_speed_rad_s')[inside], run.column('motor_torque_nm')[inside]
+    fig = Figure(figsize=(7, 4.6), layout='constrained')
+    ax = fig.subplots()
+    ws = np.linspace(-w0, w0, 401)
+    up = np.minimum(t_p, t_s * (1.0 - ws / w0))
+    down = -np.minimum(t_p, t_s * (1.0 + ws / w0))
+    ax.plot(ws, up, color='k', linewidth=1.4, label='envelope: current limit and torque-speed line')
+    ax.plot(ws, down, color='k', linewidth=1.4)
+    ax.axhspan(-t_c, t_c, color='tab:green', alpha=0.12, label=f'continuous torque ±{t_c:g} N·m')
+    ax.scatter(w, tau, s=4, color=MODE_COLOURS['orthosis'], alpha=0.5,
+               label=f'operating points over {len(analysis.cycles)} gait cycle(s)')
+    ax.axhline(0.0, color='0.6', linewidth=0.6)
+    ax.axvline(0.0, color='0.6', linewidth=0.6)
+    ax.set_xlabel('motor speed (rad/s, + = lengthening the screw)')
+    ax.set_ylabel('motor torque (N·m, + = lengthening the screw)')
+    ax.set_xlim(-1.05 * w0, 1.05 * w0)
+    ax.set_ylim(-1.15 * t_p, 1.15 * t_p)
+    ax.grid(alpha=0.3)
+    fig.legend(fontsize=7, loc='outside lower center', ncol=2)
+    fig.suptitle(f'motor torque-speed over the gait cycles, {run.side} knee', fontsize=10)
+    return fig
+
+
+def plot_drive(analysis: RunAnalysis, path: Path) -> Path:
+    """Write :func:`drive_figure` to ``path`` (PNG)."""
+    return _save(drive_figure(analysis), path)
+
+
 def loads_figure(analyses: Sequence[RunAnalysis]) -> Figure:
     """Loads over the gait cycle (mean ± SD) for each run; one panel per load any run has."""
     if not analyses:

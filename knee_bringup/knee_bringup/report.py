@@ -28,10 +28,12 @@ import numpy as np
 from tqdm import tqdm
 
 from knee_bringup.export import (write_cycle_table, write_knee_mot, write_normalised_table)
-from knee_bringup.metrics import (NORMALISED_POINTS, PEAK_VS_REFERENCE_KEY, RMSE_VS_RECORDING_KEY,
+from knee_bringup.metrics import (LOADING_RESPONSE_PCT, NORMALISED_POINTS, PEAK_VS_REFERENCE_KEY, RMSE_VS_RECORDING_KEY,
                                   RMSE_VS_REFERENCE_KEY, VS_RECORDING, VS_REFERENCE, RunAnalysis,
                                   analyse_run)
-from knee_bringup.plots import plot_drift, plot_knee_cycle, plot_knee_moment, plot_knee_time, plot_loads
+from knee_bringup.fitting.metrics import SHANK_AXIAL_COMFORT_N, THIGH_AXIAL_COMFORT_N
+from knee_bringup.plots import (plot_drift, plot_drive, plot_knee_cycle, plot_knee_moment, plot_knee_time,
+                                plot_loads)
 from knee_bringup.runfiles import LOADS, SIMULATED_KNEE, RunData, load_run
 
 HELP = ('plots, tables and exports from a run directory: per-cycle knee RMSE and peak error, '
@@ -55,6 +57,7 @@ FILES = {
     'knee_cycle_png': 'report_knee_cycle.png',
     'loads_png': 'report_loads.png',
     'knee_moment_png': 'report_knee_moment.png',
+    'drive_png': 'report_drive.png',
     'drift_png': 'report_drift.png',
     'animation_gif': 'animation.gif',
 }
@@ -175,6 +178,81 @@ def _mean_sd(values: np.ndarray) -> str:
     return f'{_sig(float(v.mean()))} ± {_sig(float(v.std(ddof=1)))}'
 
 
+#: what each drive ratio of summary.json ``drive.ratios`` compares, for the report.
+_DRIVE_LIMIT_NAMES = {
+    'peak_torque': 'the peak torque (current limit)',
+    'continuous_torque': 'the continuous torque (RMS torque over the rating: the winding overheats in'
+                         ' continuous walking)',
+    'speed': 'the no-load speed',
+    'power': 'the largest power on the envelope',
+    'torque_speed_envelope': 'the torque-speed envelope (the drive rides it)',
+}
+
+
+def drive_section(analysis: RunAnalysis, files: dict[str, str]) -> list[str]:
+    """report.md's drive section of an orthosis run: what the gait asks of the drive against what
+    the design delivers (summary.json ``drive``), the straps against the comfort limits, which
+    limit binds and where the knee sags in loading response."""
+    s = analysis.run.summary
+    d = s['drive']
+    r, ratio = d['ratings'], d['ratios']
+
+    def use(key: str) -> str:
+        v = _num(ratio.get(key))
+        return f'{100 * v:.0f} %' if math.isfinite(v) else 'n/a'
+
+    def peak(col: str) -> float:
+        v = analysis.load_peaks.get(col)
+        return float(np.max(v)) if v is not None and v.size else math.nan
+
+    lines = [
+        '## The drive: what the gait asks and what the design delivers',
+        '',
+        'Over the full gait cycles; the design\'s numbers are its parameters (docs/orthosis.md).',
+        '',
+        '| quantity | the gait asks | the design delivers | use |',
+        '|---|---|---|---|',
+        f"| motor peak torque | {_fmt(_num(s.get('motor_torque_peak_nm')), 3)} N·m |"
+        f" {_fmt(_num(r['motor_peak_torque_nm']), 3)} N·m (current limit) | {use('peak_torque')} |",
+        f"| motor RMS torque | {_fmt(_num(s.get('motor_torque_rms_nm')), 3)} N·m |"
+        f" {_fmt(_num(r['motor_continuous_torque_nm']), 3)} N·m continuous | {use('continuous_torque')} |",
+        f"| motor peak speed | {_fmt(_num(s.get('motor_speed_peak_rad_s')), 0)} rad/s |"
+        f" {_fmt(_num(r['motor_no_load_speed_rad_s']), 0)} rad/s no-load | {use('speed')} |",
+        f"| motor peak mechanical power | {_fmt(_num(s.get('motor_power_peak_w')), 0)} W |"
+        f" {_fmt(_num(r['motor_power_max_w']), 0)} W on the envelope | {use('power')} |",
+        f"| motor peak current | {_fmt(_num(s.get('motor_current_peak_a')), 1)} A |"
+        f" {_fmt(_num(r['motor_current_peak_a']), 1)} A | — |",
+        f"| motor peak electrical power | {_fmt(_num(s.get('motor_electrical_power_peak_w')), 0)} W | — | — |",
+        f"| ball-screw peak force | {_fmt(_num(s.get('screw_force_peak_n')), 0)} N |"
+        f" {_fmt(_num(r['screw_force_peak_n']), 0)} N driving at the peak torque | — |",
+        f"| hinge peak torque | {_fmt(peak('hinge_torque_nm'), 1)} N·m | — | — |",
+        f"| thigh strap peak force | {_fmt(peak('thigh_strap_force_n'), 0)} N |"
+        f" comfort {THIGH_AXIAL_COMFORT_N:g} ± 296 N axial (Yandell 2020) |"
+        f" {_fmt(100 * peak('thigh_strap_force_n') / THIGH_AXIAL_COMFORT_N, 0)} % |",
+        f"| shank strap peak force | {_fmt(peak('shank_strap_force_n'), 0)} N |"
+        f" comfort {SHANK_AXIAL_COMFORT_N:g} ± 220 N axial (Yandell 2020) |"
+        f" {_fmt(100 * peak('shank_strap_force_n') / SHANK_AXIAL_COMFORT_N, 0)} % |",
+        '',
+    ]
+    on_env = _num(d.get('envelope_time_fraction'))
+    if math.isfinite(on_env):
+        lines.append(f'The motor rides its torque-speed envelope for {100 * on_env:.1f} % of the cycles.')
+    binding = d.get('binding') or []
+    if binding:
+        lines.append('The design cannot carry this walk as it is: the limits that bind are '
+                     + '; '.join(_DRIVE_LIMIT_NAMES.get(b, b) for b in binding) + '.')
+    else:
+        lines.append('No drive limit binds on this walk.')
+    sag = analysis.loading_response_sag()
+    if sag is not None:
+        lo, hi = LOADING_RESPONSE_PCT
+        lines.append(f'In loading response ({lo:g}–{hi:g} % of the cycle) the knee is at most'
+                     f' {sag[0]:+.2f}° more flexed than recorded (mean over cycles), at'
+                     f' {sag[1]:.0f} % of the cycle.')
+    lines += ['', f"![motor torque-speed over the gait cycles]({files['drive_png']})", '']
+    return lines
+
+
 def session_section(analysis: RunAnalysis, files: dict[str, str]) -> list[str]:
     """report.md's "Over the session": drift, every fault episode with its times, the plant's
     validity (summary.json ``drift``, ``faults``, ``model_validity_*``)."""
@@ -293,8 +371,8 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
     lines += [
         '',
         'For orientation (docs/anchors.md): thigh pain threshold 35–89 N over'
-        ' 20 cm² (Kozinc 2021); axial comfort limits thigh 867 ± 296 N, shank 702 ± 220 N'
-        ' (Yandell 2020).',
+        f' 20 cm² (Kozinc 2021); axial comfort limits thigh {THIGH_AXIAL_COMFORT_N:g} ± 296 N,'
+        f' shank {SHANK_AXIAL_COMFORT_N:g} ± 220 N (Yandell 2020).',
         '',
         f"![loads over the gait cycle]({files['loads_png']})",
         '',
@@ -313,6 +391,8 @@ def render_markdown(analysis: RunAnalysis, files: dict[str, str],
             f"![knee moment over the gait cycle]({files['knee_moment_png']})",
             '',
         ]
+    if 'drive_png' in files:
+        lines += drive_section(analysis, files)
     lines += session_section(analysis, files)
     if compare is not None:
         lines += [
@@ -358,7 +438,8 @@ def write_report(run: RunData, out: Path, compare: RunData | None = None,
         scene_at = RunScenes.from_params_file(params_file)
     prepare_out_dir(out)
     files = {k: v for k, v in FILES.items() if (animation or k != 'animation_gif')
-             and (analysis.has_knee_moment or k != 'knee_moment_png')}
+             and (analysis.has_knee_moment or k != 'knee_moment_png')
+             and (analysis.has_drive or k != 'drive_png')}
     steps = ['analyse', 'figures', 'tables', 'summary']
     with tqdm(total=len(steps) + (1 if animation else 0), desc='knee report', unit='step',
               file=sys.stderr, disable=not progress) as bar:
@@ -382,6 +463,8 @@ def _write_files(analysis: RunAnalysis, comp: RunAnalysis | None, out: Path,
     plot_drift(analysis, out / files['drift_png'])
     if 'knee_moment_png' in files:
         plot_knee_moment(analysis, out / files['knee_moment_png'])
+    if 'drive_png' in files:
+        plot_drive(analysis, out / files['drive_png'])
     bar.update()
     write_cycle_table(out / files['cycles_csv'], analysis.errors,
                       {f'{col}_peak': peaks.tolist() for col, peaks in analysis.load_peaks.items()})

@@ -274,6 +274,8 @@ LOADS: tuple[Quantity, ...] = (
              sign='+ = thigh shell displaced proximally'),
     Quantity('shank_strap_force_n', 'shank strap force', 'N', orthosis_only=True,
              sign='magnitude (shear and normal)'),
+    Quantity('hinge_torque_nm', 'orthosis hinge torque', 'N·m', orthosis_only=True,
+             sign='+ = flexion'),
     Quantity('screw_force_n', 'ball-screw axial force', 'N', orthosis_only=True,
              sign='+ = lengthening the screw'),
     Quantity('motor_torque_nm', 'motor torque', 'N·m', orthosis_only=True,

@@ -35,8 +35,12 @@ def test_catalogue_entries_and_anchor_derived_values():
         assert m.source and 0 < m.continuous_torque_nm <= m.peak_torque_nm
     # the default motor is the project's default drive
     d = OrthosisParams()
-    assert cat['flat_70w'].peak_torque_nm == d.motor_peak_torque_nm
-    assert cat['flat_70w'].max_speed_rad_s == d.motor_max_speed_rad_s
+    flat = cat['flat_70w']
+    assert (flat.peak_torque_nm, flat.continuous_torque_nm, flat.stall_torque_nm, flat.no_load_speed_rad_s,
+            flat.torque_constant_nm_a, flat.max_speed_rad_s, flat.rotor_inertia_kg_m2) == (
+        d.motor_peak_torque_nm, d.motor_continuous_torque_nm, d.motor_stall_torque_nm,
+        d.motor_no_load_speed_rad_s, d.motor_torque_constant_nm_a, d.motor_max_speed_rad_s,
+        d.motor_rotor_inertia_kg_m2)
 
 
 def test_example_design_file_loads_and_its_default_candidate_is_the_default_orthosis():

@@ -87,8 +87,8 @@ def _write_bag(path: Path, mode: str) -> None:
                     msg, 'diagnostic_msgs/msg/DiagnosticArray')))
                 rec.write('/orthosis/joint_states', ns, _js(
                     t, [row[0] for row in ORTHOSIS_JOINTS],
-                    [q, 0.2, 10.0, 0.003, -0.004], vel=[0.0, 0.0, 50.0, 0.0, 0.0],
-                    eff=[2.0, -300.0 - i, 0.2, 100.0, -150.0 - 0.5 * i]))
+                    [q, 0.2, 10.0, 12.5, 0.003, -0.004], vel=[0.0, 0.0, 50.0, 0.0, 0.0, 0.0],
+                    eff=[2.0, -300.0 - i, 0.2, 4.95, 100.0, -150.0 - 0.5 * i]))
 
 
 @pytest.mark.parametrize('mode', ['healthy', 'orthosis'])
@@ -100,13 +100,15 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     # plant's net moment -(muscles + passive)/mass plus 0.01, linear in time (interpolation exact)
     t_id = np.linspace(t[0] - 0.5 / RATE, t[N // 2 - 1] + 0.5 / RATE, 7)
     m_id = -(5.0 - 2.0 - 0.1 * (t_id - 1.0) * RATE) / 74.0 + 0.01
+    from knee_orthosis_ctrl.closed_loop import model_drive
     summary = bag_to_run_files(bag, tmp_path, mode=mode, input_path='/data/walk.c3d',
                                side='left', body_mass_kg=74.0,
-                               inverse_dynamics=(t_id, m_id) if mode == 'healthy' else None)
+                               inverse_dynamics=(t_id, m_id) if mode == 'healthy' else None,
+                               drive=model_drive() if mode == 'orthosis' else None)
     with (tmp_path / 'timeseries.csv').open(newline='') as fh:
         rows = list(csv.DictReader(fh))
     expected_cols = list(TIMESERIES_COLUMNS) + (
-        list(TIMESERIES_ORTHOSIS_COLUMNS) if mode == 'orthosis' else [])
+        list(TIMESERIES_ORTHOSIS_COLUMNS) + ['motor_current_a', 'motor_voltage_v'] if mode == 'orthosis' else [])
     expected_cols += ['recorded_knee_flexion_deg', 'model_valid', 'knee_moment_nm',
                       'passive_knee_moment_nm', 'inverse_dynamics_knee_moment_nm_per_kg']
     assert list(rows[0]) == expected_cols + ['supervisor_state', 'supervisor_reason']
@@ -189,6 +191,18 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
         assert summary['screw_force_peak_n'] < 300.0 + N - 1       # the run's last rows: out
         assert summary['strap_force_peak_n'] == pytest.approx(np.max(150.0 + 0.5 * i[in_cycles]))
         assert summary['motor_torque_peak_nm'] == pytest.approx(0.2)
+        # the motor_winding row: terminal voltage and current; the drive block against the
+        # default motor's ratings (0.8 N*m peak, 0.134 N*m continuous, 586.4 rad/s no-load)
+        assert col['motor_voltage_v'] == pytest.approx(12.5) and col['motor_current_a'] == pytest.approx(4.95)
+        assert summary['motor_current_peak_a'] == pytest.approx(4.95)
+        assert summary['motor_torque_rms_nm'] == pytest.approx(0.2)
+        assert summary['motor_power_peak_w'] == pytest.approx(10.0)
+        assert summary['motor_electrical_power_peak_w'] == pytest.approx(12.5 * 4.95)
+        ratios = summary['drive']['ratios']
+        assert ratios['peak_torque'] == pytest.approx(0.25)
+        assert ratios['continuous_torque'] == pytest.approx(0.2 / 0.134)
+        assert ratios['speed'] == pytest.approx(50.0 / 586.4)
+        assert summary['drive']['binding'] == ['continuous_torque']
         acl = 50.0 + 100 * np.sin(t)
         assert summary['acl_tension_peak_n'] == pytest.approx(np.max(np.abs(acl[in_cycles])))
 

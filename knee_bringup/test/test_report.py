@@ -339,3 +339,35 @@ def test_demo_table_names_both_knee_errors_as_summary_json(runs) -> None:
                        ('knee RMSE vs recording [deg]', 'knee_rmse_vs_recording_deg'),
                        ('knee peak |error| vs tracked reference [deg]', 'knee_max_abs_error_deg')):
         assert rows[label] == [f"{summaries[m][key]:.2f}" for m in ('healthy', 'orthosis')], label
+
+
+def test_orthosis_report_sets_the_drive_against_the_design(runs, report: Path) -> None:
+    """The drive section of an orthosis run: the motor's RMS torque, recomputed here from
+    timeseries.csv over the right knee's full cycles, against the default motor's 0.134 N*m
+    continuous torque (maxon EC 45 flat 70 W); the winding current is torque / k_t and, driving
+    below the no-load speed, the terminal voltage stays within the 24 V supply; the figure is
+    drawn and linked, and the binding limits named are those of summary.json."""
+    from knee_model.orthosis import OrthosisParams
+    p = OrthosisParams()
+    ts = _timeseries(runs['orthosis'])
+    t = ts['time_s']
+    inside = np.zeros(t.size, bool)
+    for a, b in _right_cycles(runs['orthosis'], t):
+        inside |= (t >= a) & (t <= b)
+    tau, w = ts['motor_torque_nm'], ts['motor_speed_rad_s']
+    rms = float(np.sqrt(np.mean(tau[inside] ** 2)))
+    summary = json.loads((report / 'summary.json').read_text())
+    assert summary['motor_torque_rms_nm'] == pytest.approx(rms, rel=1e-6)
+    assert ts['motor_current_a'] == pytest.approx(tau / p.motor_torque_constant_nm_a, rel=1e-6, abs=1e-6)
+    driving = (tau * w > 0) & (np.abs(w) < p.motor_no_load_speed_rad_s)
+    assert np.max(ts['motor_voltage_v'][driving]) <= p.motor_torque_constant_nm_a * p.motor_no_load_speed_rad_s * 1.001
+    text = (report / 'report.md').read_text()
+    row = next(line for line in text.splitlines() if line.startswith('| motor RMS torque |'))
+    assert f'{rms:.3f} N·m' in row and f'{100 * rms / 0.134:.0f} %' in row, row
+    assert (report / 'report_drive.png').stat().st_size > 0 and '](report_drive.png)' in text
+    binding = summary['drive']['binding']
+    if binding:
+        assert 'the limits that bind are' in text
+    else:
+        assert 'No drive limit binds' in text
+    assert ('continuous_torque' in binding) == (rms >= 0.134)

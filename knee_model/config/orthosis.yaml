@@ -6,9 +6,14 @@
 model_node:
   ros__parameters:
     # --- drive: motor -> toothed belt -> ball screw (thesis section 6.3, Fig. 6.8 items 1-3)
-    motor_rotor_inertia_kg_m2: 1.81e-5     # assumed: 70 W flat brushless class (no datasheet in ANCHORS.md)
-    motor_peak_torque_nm: 0.8              # assumed, same class; gives ~1.8 kN screw force
-    motor_max_speed_rad_s: 628.0           # 6000 rpm, assumed; sets du_max = 0.25 m/s
+    # motor: maxon EC 45 flat 70 W, 24 V winding (catalogue data, docs/orthosis.md)
+    motor_rotor_inertia_kg_m2: 1.81e-5     # 181 g*cm^2 (catalogue)
+    motor_peak_torque_nm: 0.8              # the drive's current limit, 19.8 A x 40.4 mN*m/A (assumed); ~1.8 kN screw force
+    motor_continuous_torque_nm: 0.134      # nominal (max. continuous) torque, 134 mN*m (catalogue)
+    motor_stall_torque_nm: 1.69            # stall torque at 24 V, 1690 mN*m (catalogue)
+    motor_no_load_speed_rad_s: 586.4       # no-load speed at 24 V, 5600 rpm (catalogue)
+    motor_torque_constant_nm_a: 0.0404     # 40.4 mN*m/A (catalogue)
+    motor_max_speed_rad_s: 628.0           # speed command limit of the drive's speed loop, assumed (6000 rpm)
     belt_ratio: 2.0                        # motor turns per screw turn (belt stage, cf. OSL 4.61:1 belt, ANCHORS.md)
     screw_inertia_kg_m2: 2.5e-6            # screw shaft + pulley about the screw axis, assumed
     screw_lead_m: 0.005                    # 16x5 class ball screw, assumed

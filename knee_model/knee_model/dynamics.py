@@ -226,15 +226,16 @@ def lagrange_terms_1dof(bodies: list[Body], q: Any, qd: Any, w: Any, hip: Any,
     return mass, force, kinetic, potential
 
 
-#: unit suffixes of the outputs that are loads (N, N*m, W) or an acceleration (rad/s^2): what the
-#: plant reports as the mean over a publish period (:class:`knee_model.compiled.PlantStepper`)
-PERIOD_MEAN_SUFFIXES: tuple[str, ...] = ('_n', '_nm', '_w', '_rad_s2')
+#: unit suffixes of the outputs that are loads (N, N*m, W), a current (A, the motor's torque over
+#: its torque constant) or an acceleration (rad/s^2): what the plant reports as the mean over a
+#: publish period (:class:`knee_model.compiled.PlantStepper`)
+PERIOD_MEAN_SUFFIXES: tuple[str, ...] = ('_n', '_nm', '_w', '_a', '_rad_s2')
 
 
 def period_mean_outputs(names: tuple[str, ...]) -> tuple[str, ...]:
     """The outputs among ``names`` that a plant reports as their mean over a publish period (the
-    loads, powers and accelerations, :data:`PERIOD_MEAN_SUFFIXES`); the rest (angles, lengths,
-    rates, the split's margin) are reported at the period's end."""
+    loads, powers, currents and accelerations, :data:`PERIOD_MEAN_SUFFIXES`); the rest (angles,
+    lengths, rates, voltages, the split's margin) are reported at the period's end."""
     return tuple(n for n in names if n.endswith(PERIOD_MEAN_SUFFIXES))
 
 

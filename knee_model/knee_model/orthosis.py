@@ -73,8 +73,14 @@ class OrthosisParams:
     """
 
     # -- drive: motor, toothed belt, ball screw ------------------------------------------------
+    # maxon EC 45 flat 70 W, 24 V winding (catalogue data, docs/orthosis.md); the peak torque is
+    # the drive's current limit (19.8 A at the torque constant)
     motor_rotor_inertia_kg_m2: float = 1.81e-5
     motor_peak_torque_nm: float = 0.8
+    motor_continuous_torque_nm: float = 0.134
+    motor_stall_torque_nm: float = 1.69
+    motor_no_load_speed_rad_s: float = 586.4
+    motor_torque_constant_nm_a: float = 0.0404
     motor_max_speed_rad_s: float = 628.0
     belt_ratio: float = 2.0
     screw_inertia_kg_m2: float = 2.5e-6
@@ -162,8 +168,15 @@ _X = (-0.5, 0.5)   # admissible range of a point coordinate, m
 #: Description and admissible range of every field (the node turns them into ParameterDescriptors).
 ORTHOSIS_PARAMETER_SPECS: dict[str, ParamSpec] = {
     'motor_rotor_inertia_kg_m2': ParamSpec('motor rotor inertia, kg*m^2', 1e-8, 1e-2),
-    'motor_peak_torque_nm': ParamSpec('motor peak torque (torque saturation of the drive), N*m', 1e-3, 50.0),
-    'motor_max_speed_rad_s': ParamSpec('motor maximum speed (speed saturation of the drive), rad/s', 1.0, 5000.0),
+    'motor_peak_torque_nm': ParamSpec('motor peak torque: the drive current limit times the torque constant, N*m',
+                                      1e-3, 50.0),
+    'motor_continuous_torque_nm': ParamSpec('motor continuous (nominal, thermal) torque, compared with the RMS '
+                                            'torque over the gait cycles, N*m', 1e-4, 50.0),
+    'motor_stall_torque_nm': ParamSpec('motor stall torque at the supply voltage (with the no-load speed: the '
+                                       'torque-speed line), N*m', 1e-3, 500.0),
+    'motor_no_load_speed_rad_s': ParamSpec('motor no-load speed at the supply voltage, rad/s', 1.0, 5000.0),
+    'motor_torque_constant_nm_a': ParamSpec('motor torque constant (torque per ampere), N*m/A', 1e-4, 10.0),
+    'motor_max_speed_rad_s': ParamSpec('speed command limit of the drive\'s speed loop, rad/s', 1.0, 5000.0),
     'belt_ratio': ParamSpec('toothed belt ratio, motor turns per screw turn', 0.1, 20.0),
     'screw_inertia_kg_m2': ParamSpec('ball screw shaft + pulley inertia about its axis, kg*m^2', 0.0, 1e-2),
     'screw_lead_m': ParamSpec('ball screw lead (travel per screw turn), m', 1e-4, 0.1),
@@ -230,6 +243,10 @@ def _validate(values: Mapping[str, Any], source: str) -> None:
         if not spec.min_value <= v <= spec.max_value:
             raise OrthosisParamsError(
                 f'{source}: field {name!r} = {v!r} outside [{spec.min_value}, {spec.max_value}]')
+    if values['motor_continuous_torque_nm'] > values['motor_peak_torque_nm']:
+        raise OrthosisParamsError(
+            f"{source}: field motor_continuous_torque_nm ({values['motor_continuous_torque_nm']}) "
+            f"exceeds motor_peak_torque_nm ({values['motor_peak_torque_nm']})")
     if values['screw_stroke_min_m'] >= values['screw_stroke_max_m']:
         raise OrthosisParamsError(
             f"{source}: field screw_stroke_min_m ({values['screw_stroke_min_m']}) must be below "
@@ -541,15 +558,75 @@ class OrthosisDrive:
         """Axial force on the rods (N, + lengthening) from motor torque (N*m) at motor speed (rad/s)."""
         return self.efficiency_factor_sx(motor_torque, motor_speed) * self.gain_rad_m * motor_torque
 
+    def motor_torque_limit(self, motor_speed: Any, positive: bool = True) -> Any:
+        """The largest motor torque (N*m, > 0) the drive gives at ``motor_speed`` (rad/s) in the
+        positive (or, with ``positive=False``, the negative) direction: the current limit
+        ``motor_peak_torque_nm`` and, while motoring, the supply voltage's torque-speed line
+        ``tau_stall * (1 - omega/omega_0)`` (braking is limited by the current alone; at and above
+        the no-load speed the motor cannot drive further).  The corner and the floor are rounded
+        over 1 % of the peak torque, so casadi can differentiate; works on floats, numpy arrays
+        and casadi expressions."""
+        p = self.params
+        t_peak = p.motor_peak_torque_nm
+        sign = 1.0 if positive else -1.0
+        line = p.motor_stall_torque_nm * (1.0 - sign * motor_speed / p.motor_no_load_speed_rad_s)
+        d = 0.01 * t_peak
+        lim = 0.5 * (t_peak + line - ((t_peak - line) ** 2 + d ** 2) ** 0.5)      # smooth min
+        floor = 0.01 * t_peak
+        return 0.5 * (lim + floor + ((lim - floor) ** 2 + d ** 2) ** 0.5)           # smooth max
+
     def servo_torque_sx(self, setpoint_m: Any, screw_length_m: Any, motor_speed: Any) -> Any:
         """Screw position loop of the drive: P position loop -> speed command saturated at the
-        motor's maximum speed -> P speed loop -> torque saturated at the motor's peak torque
-        (tanh saturations: smooth, so the MPC can differentiate)."""
+        drive's speed command limit -> P speed loop -> torque saturated on the motor's
+        torque-speed envelope (:meth:`motor_torque_limit`; tanh saturations: smooth, so the MPC
+        can differentiate)."""
         p = self.params
         sp = ca.fmin(ca.fmax(setpoint_m, p.screw_stroke_min_m), p.screw_stroke_max_m)
-        w_max, t_max = p.motor_max_speed_rad_s, p.motor_peak_torque_nm
+        w_max = p.motor_max_speed_rad_s
         w_cmd = w_max * ca.tanh(self.gain_rad_m * p.position_loop_gain_1_s * (sp - screw_length_m) / w_max)
-        return t_max * ca.tanh(p.speed_loop_gain_nm_s_rad * (w_cmd - motor_speed) / t_max)
+        demand = p.speed_loop_gain_nm_s_rad * (w_cmd - motor_speed)
+        up, down = self.motor_torque_limit(motor_speed, True), self.motor_torque_limit(motor_speed, False)
+        return ca.if_else(demand >= 0, up * ca.tanh(demand / up), down * ca.tanh(demand / down))
+
+    def motor_current_a(self, motor_torque_nm: Any) -> Any:
+        """Winding current (A) of a motor torque (N*m): tau / k_t (no-load current neglected)."""
+        return motor_torque_nm / self.params.motor_torque_constant_nm_a
+
+    @property
+    def winding_resistance_ohm(self) -> float:
+        """Terminal resistance implied by the torque-speed line: R = k_t^2 omega_0 / tau_stall."""
+        p = self.params
+        return p.motor_torque_constant_nm_a ** 2 * p.motor_no_load_speed_rad_s / p.motor_stall_torque_nm
+
+    @property
+    def supply_voltage_v(self) -> float:
+        """Supply voltage implied by the no-load speed: U = k_t omega_0 (V)."""
+        p = self.params
+        return p.motor_torque_constant_nm_a * p.motor_no_load_speed_rad_s
+
+    def motor_voltage_v(self, motor_torque_nm: Any, motor_speed: Any) -> Any:
+        """Terminal voltage (V): back-EMF k_t omega plus the winding's R I; it reaches the supply
+        voltage on the torque-speed line."""
+        return (self.params.motor_torque_constant_nm_a * motor_speed
+                + self.winding_resistance_ohm * self.motor_current_a(motor_torque_nm))
+
+    def ratings(self) -> dict[str, float]:
+        """What the drive can deliver, for the run summary and the drive report: peak and
+        continuous motor torque (N*m), stall torque and no-load speed (the torque-speed line; N*m,
+        rad/s), the largest mechanical power on the envelope (W), peak current (A), the screw
+        force at the peak torque while driving (N) and the screw speed limit (m/s)."""
+        p = self.params
+        w = np.linspace(0.0, p.motor_no_load_speed_rad_s, 2001)
+        return {
+            'motor_peak_torque_nm': p.motor_peak_torque_nm,
+            'motor_continuous_torque_nm': p.motor_continuous_torque_nm,
+            'motor_stall_torque_nm': p.motor_stall_torque_nm,
+            'motor_no_load_speed_rad_s': p.motor_no_load_speed_rad_s,
+            'motor_power_max_w': float(np.max(w * self.motor_torque_limit(w))),
+            'motor_current_peak_a': p.motor_peak_torque_nm / p.motor_torque_constant_nm_a,
+            'screw_force_peak_n': self.peak_screw_force_n,
+            'screw_speed_max_m_s': self.max_screw_speed_m_s,
+        }
 
     def end_stop_force_sx(self, screw_length_m: Any) -> Any:
         """Force of the screw's mechanical end stops (N, + lengthening), smooth one-sided springs."""
@@ -576,8 +653,9 @@ class OrthosisDrive:
 
     @property
     def max_screw_speed_m_s(self) -> float:
-        """Screw speed at the motor's maximum speed (m/s)."""
-        return self.params.motor_max_speed_rad_s / self.gain_rad_m
+        """Screw speed at the lower of the speed command limit and the no-load speed (m/s)."""
+        p = self.params
+        return min(p.motor_max_speed_rad_s, p.motor_no_load_speed_rad_s) / self.gain_rad_m
 
     @property
     def peak_screw_force_n(self) -> float:
@@ -672,7 +750,8 @@ Screw length, motor angle and speed follow from the hinge angle (rigid belt, scr
 ORTHOSIS_OUTPUT_NAMES = (
     'hinge_angle_rad', 'hinge_rate_rad_s', 'hinge_torque_nm', 'screw_length_m', 'screw_speed_m_s',
     'screw_force_n', 'motor_angle_rad', 'motor_torque_nm', 'motor_speed_rad_s', 'motor_power_w',
-    'screw_power_w', 'thigh_strap_displacement_m', 'thigh_strap_force_n', 'shank_strap_displacement_m',
+    'screw_power_w', 'motor_current_a', 'motor_voltage_v', 'motor_electrical_power_w',
+    'thigh_strap_displacement_m', 'thigh_strap_force_n', 'shank_strap_displacement_m',
     'shank_strap_normal_displacement_m', 'shank_strap_shear_force_n', 'shank_strap_normal_force_n',
     'shank_strap_force_n', 'cuff_sliding_m', 'strap_dissipation_w')
 
@@ -838,6 +917,9 @@ class OrthosisDynamics:
             'motor_angle_rad': drv.gain_rad_m * (s - p.screw_stroke_min_m), 'motor_torque_nm': tau_m,
             'motor_speed_rad_s': motor_speed, 'motor_power_w': tau_m * motor_speed,
             'screw_power_w': f_screw * ds * thd,
+            'motor_current_a': drv.motor_current_a(tau_m),
+            'motor_voltage_v': drv.motor_voltage_v(tau_m, motor_speed),
+            'motor_electrical_power_w': drv.motor_voltage_v(tau_m, motor_speed) * drv.motor_current_a(tau_m),
             'thigh_strap_displacement_m': d, 'thigh_strap_force_n': thigh_f,
             'shank_strap_displacement_m': dl_t, 'shank_strap_normal_displacement_m': dl_n,
             'shank_strap_shear_force_n': shear_f, 'shank_strap_normal_force_n': normal_f,

@@ -50,6 +50,9 @@ ORTHOSIS_JOINTS: tuple[tuple[str, str, str | None, str | None], ...] = (
     ('orthosis_hinge', 'hinge_angle_rad', 'hinge_rate_rad_s', 'hinge_torque_nm'),
     ('ball_screw', 'screw_length_m', 'screw_speed_m_s', 'screw_force_n'),
     ('motor', 'motor_angle_rad', 'motor_speed_rad_s', 'motor_torque_nm'),
+    # addition to the contract (docs/graph.md): position = terminal voltage (V), effort = winding
+    # current (A)
+    ('motor_winding', 'motor_voltage_v', None, 'motor_current_a'),
     ('thigh_strap', 'thigh_strap_displacement_m', None, 'thigh_strap_force_n'),
     ('shank_strap', 'shank_strap_displacement_m', None, 'shank_strap_force_n'),
 )

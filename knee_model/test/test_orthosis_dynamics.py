@@ -40,8 +40,9 @@ def test_interface_limits_and_state(model):
     assert (model.nx, model.nu, model.nw) == (6, 1, inputs.NW)
     assert model.f.size_in(0) == (6, 1) and model.f.size_in(1) == (1, 1) and model.f.size_in(2) == (inputs.NW, 1)
     assert model.u_min == p.screw_stroke_min_m and model.u_max == p.screw_stroke_max_m
-    # du_max from motor speed, belt ratio and lead
-    du = p.motor_max_speed_rad_s / p.belt_ratio * p.screw_lead_m / (2 * math.pi)
+    # du_max from the motor speed (the lower of the drive's speed limit and the no-load speed),
+    # belt ratio and lead
+    du = min(p.motor_max_speed_rad_s, p.motor_no_load_speed_rad_s) / p.belt_ratio * p.screw_lead_m / (2 * math.pi)
     assert model.du_max == pytest.approx(du, rel=1e-12)
     assert (model.flexion_index, model.flexion_rate_index) == (0, 1)
     x0, u0 = model.initial_state(0.3), model.input_for_static(0.3)
@@ -158,8 +159,18 @@ def test_power_balance_while_driving_and_limits_during_a_fast_move():
     tau = np.array([o['motor_torque_nm'] for o in outs])
     speed = np.array([o['motor_speed_rad_s'] for o in outs])
     assert np.max(np.abs(tau)) <= p.motor_peak_torque_nm
+    # the speed loop brakes above its command limit; between the no-load speed and that limit the
+    # motor cannot drive, so only the load (gravity) can carry the leg faster than w0
     assert np.max(np.abs(speed)) <= 1.02 * p.motor_max_speed_rad_s
-    assert np.max(np.abs(speed)) > 0.9 * p.motor_max_speed_rad_s          # the move is speed-limited
+    assert np.max(np.abs(speed)) > 0.9 * p.motor_no_load_speed_rad_s      # the move is speed-limited
+    # motoring below the no-load speed, the terminal voltage stays within the supply's (the
+    # torque-speed line); above it the motor gives no more than the envelope's 1 % floor
+    volts = np.array([o['motor_voltage_v'] for o in outs])
+    below = (tau * speed > 0) & (np.abs(speed) < p.motor_no_load_speed_rad_s)
+    floor_v = m.drive.winding_resistance_ohm * 0.02 * p.motor_peak_torque_nm / p.motor_torque_constant_nm_a
+    assert np.max(np.abs(volts)[below]) <= m.drive.supply_voltage_v + floor_v   # + the floor's R I
+    assert np.max(np.abs(tau)[(tau * speed > 0) & (np.abs(speed) >= p.motor_no_load_speed_rad_s)],
+                  initial=0.0) < 0.02 * p.motor_peak_torque_nm
     s_end = float(m.linkage.screw_length(100 * DEG))
     assert outs[-1]['screw_length_m'] == pytest.approx(s_end, abs=1e-3)
 

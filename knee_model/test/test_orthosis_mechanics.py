@@ -124,8 +124,9 @@ def test_screw_force_is_the_ball_screw_formula(params):
     # back-driven well outside the blend band: F = 2 pi T / (p eta_b)
     f_back = 2 * math.pi * screw_torque / (params.screw_lead_m * params.screw_efficiency_back)
     assert float(drv.screw_force_sx(tau_m, -omega)) == pytest.approx(f_back, rel=1e-9)
+    top = min(params.motor_max_speed_rad_s, params.motor_no_load_speed_rad_s)
     assert drv.max_screw_speed_m_s == pytest.approx(
-        params.motor_max_speed_rad_s / params.belt_ratio / (2 * math.pi) * params.screw_lead_m, rel=1e-12)
+        top / params.belt_ratio / (2 * math.pi) * params.screw_lead_m, rel=1e-12)
 
 
 def test_power_balance_of_the_transmission(params):
@@ -165,10 +166,55 @@ def test_servo_saturates_at_motor_limits(params):
     assert float(drv.servo_torque_sx(params.screw_stroke_max_m, params.screw_stroke_min_m, 0.0)) == \
         pytest.approx(params.motor_peak_torque_nm, rel=1e-3)
     at_speed = float(drv.servo_torque_sx(params.screw_stroke_max_m, params.screw_stroke_min_m,
-                                         params.motor_max_speed_rad_s))
-    assert abs(at_speed) < 0.01 * params.motor_peak_torque_nm
+                                         params.motor_no_load_speed_rad_s))
+    assert abs(at_speed) < 0.02 * params.motor_peak_torque_nm        # the envelope's 1 % floor
     # commands outside the stroke are clamped to the stroke
     assert float(drv.servo_torque_sx(1.0, params.screw_stroke_max_m, 0.0)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_motor_envelope_is_the_current_limit_and_the_torque_speed_line(params):
+    """maxon EC 45 flat 70 W, 24 V (docs/orthosis.md): the drive gives the current limit at rest,
+    the supply voltage's torque-speed line while motoring, the current limit while braking, and no
+    driving torque beyond the no-load speed; current, voltage and electrical power follow from the
+    torque constant and the line (R = k_t^2 w0 / tau_stall)."""
+    drv = OrthosisDrive(params)
+    t_p, t_s, w0, kt = (params.motor_peak_torque_nm, params.motor_stall_torque_nm,
+                        params.motor_no_load_speed_rad_s, params.motor_torque_constant_nm_a)
+    far_up, far_down = params.screw_stroke_max_m, params.screw_stroke_min_m   # set-point, length
+
+    def servo(setpoint: float, length: float, speed: float) -> float:
+        return float(drv.servo_torque_sx(setpoint, length, speed))
+
+    assert servo(far_up, far_down, 0.0) == pytest.approx(t_p, rel=1e-3)       # current limit at rest
+    for frac in (0.6, 0.8, 0.9):                                               # motoring on the line
+        w = frac * w0
+        line = t_s * (1.0 - frac)
+        tau = float(drv.motor_torque_limit(w))
+        assert tau <= min(t_p, line) + 1e-4 * t_p                              # not above the line
+        assert tau >= min(t_p, line) - 0.011 * t_p                             # rounded by 1 % of peak
+        volts = float(drv.motor_voltage_v(tau, w))
+        assert volts <= drv.supply_voltage_v * (1 + 1e-4)                      # within the supply
+    # braking (torque against the speed) is limited by the current alone
+    assert float(drv.motor_torque_limit(0.8 * w0, positive=False)) == pytest.approx(t_p, rel=0.01)
+    # at the no-load speed there is no driving torque left (the 1 % floor only)
+    assert float(drv.motor_torque_limit(w0)) < 0.02 * t_p
+    # the servo drives on the envelope: far from its set-point at 0.8 w0 it gives the line's torque
+    assert servo(far_up, far_down, 0.8 * w0) == pytest.approx(float(drv.motor_torque_limit(0.8 * w0)),
+                                                              rel=0.02)
+    # catalogue consistency: R from the line (0.573 ohm in the catalogue), U = k_t w0 (24 V)
+    assert drv.winding_resistance_ohm == pytest.approx(0.573, rel=0.02)
+    assert drv.supply_voltage_v == pytest.approx(24.0, rel=0.02)
+    # electrical power = mechanical + copper loss; current = torque / k_t
+    tau, w = 0.5, 200.0
+    amps = float(drv.motor_current_a(tau))
+    assert amps == pytest.approx(tau / kt)
+    assert float(drv.motor_voltage_v(tau, w)) * amps == pytest.approx(tau * w + drv.winding_resistance_ohm
+                                                                       * amps ** 2, rel=1e-12)
+    # the largest power on the envelope: at the corner of the current limit and the line,
+    # w1 = w0 (1 - t_p / t_s), P = t_p w1 (the line's own maximum, at w0/2, lies beyond t_p)
+    w1 = w0 * (1.0 - t_p / t_s)
+    assert drv.ratings()['motor_power_max_w'] == pytest.approx(t_p * w1, rel=0.01)
+    assert drv.max_screw_speed_m_s == pytest.approx(min(params.motor_max_speed_rad_s, w0) / drv.gain_rad_m)
 
 
 def test_end_stops_push_back_into_the_stroke(params):

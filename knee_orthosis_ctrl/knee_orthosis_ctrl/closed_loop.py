@@ -326,6 +326,13 @@ def model_knee_params(params_path: str | Path | None = None, subject: Any = None
     return subject_knee_params(subj, side, model_path)
 
 
+def model_drive(params_path: str | Path | None = None) -> Any:
+    """The ``knee_model.orthosis.OrthosisDrive`` of a run's orthosis (the ``model_node``
+    section of ``params_path``, else the defaults): what the summary compares the motor with."""
+    from knee_model.orthosis import OrthosisDrive, load_orthosis_params
+    return OrthosisDrive(load_orthosis_params(_model_params_path(params_path)))
+
+
 def model_body_mass_kg(model: Any) -> float:
     """The body mass (kg) of the subject of a model object (``KneeDynamics``: ``params``;
     ``OrthosisDynamics``: ``knee_params``)."""
@@ -803,7 +810,8 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
     summary.update(summarise(series, mode, cycles,
                              supervisor_state=[r['supervisor_state'] for r in rows],
                              reasons=[r['supervisor_reason'] for r in rows], validity=validity,
-                             body_mass_kg=model_body_mass_kg(controller.model)))
+                             body_mass_kg=model_body_mass_kg(controller.model),
+                             drive=getattr(controller.model, 'drive', None)))
     summary.update({
         'commands_total': n,
         'commands_out_of_limits': int(out_of_limits),

@@ -24,6 +24,13 @@ Definitions:
   inverse dynamics (``inverse_dynamics_knee_moment_nm_per_kg``) over the full gait cycles where
   both are defined; ``None`` where a run has no inverse dynamics (no ground loads) or no
   muscles (orthosis mode).
+* **drive** (orthosis mode): the motor's RMS torque, peak mechanical power (torque x speed) and
+  peak electrical power (terminal voltage x current) over the full gait cycles, and, given the
+  drive (:class:`knee_model.orthosis.OrthosisDrive`), ``drive``: its ratings, each use over its
+  rating (peak torque, RMS over continuous torque, speed over no-load speed, peak power),
+  the fraction of the cycles' samples on the torque-speed envelope (within
+  :data:`ENVELOPE_MARGIN` of it) and ``binding``: the limits the run exceeds or rides (a ratio
+  >= 1, or on the envelope for more than :data:`ENVELOPE_TIME_FRACTION` of the time).
 * **faults**: every episode in which the supervisor was not in normal operation (hold, ramp to
   safe, latched), with its start, its end (the step it was normal again; ``null`` if the run ended
   first), its duration, the deepest state reached and the reason it started.
@@ -37,7 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
@@ -98,6 +105,9 @@ TIMESERIES: tuple[Column, ...] = (
     Column('thigh_strap_force_n', 'N', 'thigh_strap_force_n', orthosis=True),
     Column('shank_strap_displacement_mm', 'mm', 'shank_strap_displacement_m', 1e3, orthosis=True),
     Column('shank_strap_force_n', 'N', 'shank_strap_force_n', orthosis=True),
+    # additions (orthosis mode): the motor's winding current and terminal voltage
+    Column('motor_current_a', 'A', 'motor_current_a', orthosis=True, contract=False),
+    Column('motor_voltage_v', 'V', 'motor_voltage_v', orthosis=True, contract=False),
     # additions: the recorded (unclipped) knee angle, the supervisor's state, the limits binding
     # in the first move (offline), whether the plant's sample is valid (knee_model.validity), the
     # supervisor's reason while it is not in normal operation
@@ -147,7 +157,12 @@ ORTHOSIS_PEAK_KEYS: dict[str, tuple[str, ...]] = {
     'screw_force_peak_n': ('screw_force_n',),
     'motor_torque_peak_nm': ('motor_torque_nm',),
     'motor_speed_peak_rad_s': ('motor_speed_rad_s',),
+    'motor_current_peak_a': ('motor_current_a',),
 }
+#: a sample is on the torque-speed envelope within this fraction of the available torque ...
+ENVELOPE_MARGIN = 0.03
+#: ... and the envelope binds when the run rides it for more than this fraction of the cycles.
+ENVELOPE_TIME_FRACTION = 0.05
 #: summary key in body weights -> the peak key in N it is taken from (issue 9 section 1).
 BW_PEAK_KEYS: dict[str, str] = {
     'quadriceps_tension_peak_bw': 'quadriceps_tension_peak_n',
@@ -244,11 +259,58 @@ def knee_moment_agreement(series: Mapping[str, np.ndarray], mask: np.ndarray,
             'knee_moment_r': float(np.corrcoef(model[ok], ref[ok])[0, 1])}
 
 
+class DriveEnvelope(Protocol):
+    """What the summary needs of the orthosis drive (:class:`knee_model.orthosis.OrthosisDrive`)."""
+
+    def ratings(self) -> dict[str, float]: ...
+
+    def motor_torque_limit(self, motor_speed: Any, positive: bool = True) -> Any: ...
+
+
+def drive_summary(series: Mapping[str, np.ndarray], span: np.ndarray,
+                  drive: DriveEnvelope | None = None) -> dict[str, Any]:
+    """The drive's keys of an orthosis run over the samples ``span`` (module docstring)."""
+    tau = np.asarray(series['motor_torque_nm'], float)[span]
+    w = np.asarray(series['motor_speed_rad_s'], float)[span]
+    volts = np.asarray(series.get('motor_voltage_v', np.full(span.shape, math.nan)), float)[span]
+    amps = np.asarray(series.get('motor_current_a', np.full(span.shape, math.nan)), float)[span]
+    mech, elec = tau * w, volts * amps
+    out: dict[str, Any] = {
+        'motor_torque_rms_nm': _rms(tau),
+        'motor_power_peak_w': float(np.nanmax(mech)) if np.isfinite(mech).any() else None,
+        'motor_electrical_power_peak_w': float(np.nanmax(elec)) if np.isfinite(elec).any() else None,
+    }
+    if drive is None:
+        return out
+    r = drive.ratings()
+    ok = np.isfinite(tau) & np.isfinite(w)
+    avail = np.where(tau[ok] >= 0, drive.motor_torque_limit(w[ok], True), drive.motor_torque_limit(w[ok], False))
+    on_env = float(np.mean(np.abs(tau[ok]) >= (1.0 - ENVELOPE_MARGIN) * avail)) if ok.any() else None
+
+    def ratio(value: float | None, rating: float) -> float | None:
+        return None if value is None else float(value) / rating
+
+    ratios = {
+        'peak_torque': ratio(_peak_abs(tau), r['motor_peak_torque_nm']),
+        'continuous_torque': ratio(out['motor_torque_rms_nm'], r['motor_continuous_torque_nm']),
+        'speed': ratio(_peak_abs(w), r['motor_no_load_speed_rad_s']),
+        'power': ratio(out['motor_power_peak_w'], r['motor_power_max_w']),
+    }
+    binding = sorted((k for k, v in ratios.items() if v is not None and v >= 1.0),
+                     key=lambda k: -float(ratios[k] or 0.0))
+    if on_env is not None and on_env > ENVELOPE_TIME_FRACTION:
+        binding.append('torque_speed_envelope')
+    out['drive'] = {'ratings': r, 'ratios': ratios, 'envelope_time_fraction': on_env,
+                    'binding': binding}
+    return out
+
+
 def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tuple[float, float]],
               supervisor_state: Sequence[str] | None = None,
               reasons: Sequence[str] | None = None,
               validity: Mapping[str, Any] | None = None,
-              body_mass_kg: float | None = None) -> dict[str, Any]:
+              body_mass_kg: float | None = None,
+              drive: DriveEnvelope | None = None) -> dict[str, Any]:
     """The summary keys a run's time series gives.
 
     ``series``: the timeseries columns (arrays of one length; ``time_s``, ``knee_error_deg``,
@@ -257,6 +319,7 @@ def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tupl
     ``validity``: the plant's ``model_validity_*`` keys (:class:`knee_model.validity.
     ValidityMonitor`), copied into the summary.  ``body_mass_kg``: the body mass of the model's
     subject; the summary then records it and gives the :data:`BW_PEAK_KEYS` (``None`` without it).
+    ``drive``: the orthosis drive, for the ``drive`` block of an orthosis run.
     """
     t = np.asarray(series['time_s'], float)
     n = t.size
@@ -301,6 +364,8 @@ def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tupl
         present = [np.asarray(series[c], float) for c in cols if c in series]
         if present:
             summary[key] = _peak_abs(np.concatenate([p[peak_span] for p in present]))
+    if mode == 'orthosis' and 'motor_torque_nm' in series:
+        summary.update(drive_summary(series, peak_span, drive))
     weight_n = None if body_mass_kg is None else float(body_mass_kg) * STANDARD_GRAVITY_M_S2
     summary['body_mass_kg'] = None if body_mass_kg is None else float(body_mass_kg)
     for key, n_key in BW_PEAK_KEYS.items():

@@ -106,3 +106,40 @@ def test_knee_moment_agreement_against_inverse_dynamics() -> None:
                      body_mass_kg=m)['knee_moment_rmse_nm_per_kg'] is None
     no_id = {k: v for k, v in series.items() if k != 'inverse_dynamics_knee_moment_nm_per_kg'}
     assert summarise(no_id, 'healthy', [(0.5, 1.5)], body_mass_kg=m)['knee_moment_r'] is None
+
+
+def test_drive_block_sets_the_motor_against_its_ratings() -> None:
+    """The motor's use of the default drive (maxon EC 45 flat 70 W) from torque and speed columns
+    whose answer is known by hand: a constant 0.268 N*m (RMS twice the 0.134 N*m continuous
+    torque) at 100 rad/s, then 20 % of the time on the torque-speed line at 0.8 of the no-load
+    speed (0.338 N*m), all inside the cycles; outside them a start-up spike that must not count."""
+    from knee_model.orthosis import OrthosisDrive, OrthosisParams
+    p = OrthosisParams()
+    drive = OrthosisDrive(p)
+    n = T.size
+    tau, w = np.full(n, 0.268), np.full(n, 100.0)
+    fast = (T >= 1.0) & (T < 1.4)                           # 40 of the 200 samples in the cycles
+    w[fast] = 0.8 * p.motor_no_load_speed_rad_s
+    tau[fast] = float(drive.motor_torque_limit(w[fast][0]))
+    tau[:5], w[:5] = 0.79, 0.0                               # before the first cycle
+    volts, amps = drive.motor_voltage_v(tau, w), drive.motor_current_a(tau)
+    s = summarise(_series(motor_torque_nm=tau, motor_speed_rad_s=w, motor_voltage_v=volts,
+                          motor_current_a=amps, screw_force_n=np.zeros(n)), 'orthosis',
+                  [(0.5, 1.5), (1.5, 2.5)], drive=drive)
+    inside = (T >= 0.5) & (T <= 2.5)
+    rms = float(np.sqrt(np.mean(tau[inside] ** 2)))
+    assert s['motor_torque_rms_nm'] == pytest.approx(rms, rel=1e-12)
+    assert s['motor_torque_peak_nm'] == pytest.approx(0.338, abs=0.01 * p.motor_peak_torque_nm)
+    assert s['motor_power_peak_w'] == pytest.approx(float(np.max(tau[fast] * w[fast])), rel=1e-12)
+    # electrical = mechanical + copper loss, so above the mechanical peak
+    assert s['motor_electrical_power_peak_w'] > s['motor_power_peak_w']
+    assert s['motor_current_peak_a'] == pytest.approx(s['motor_torque_peak_nm'] / p.motor_torque_constant_nm_a)
+    d = s['drive']
+    assert d['ratios']['continuous_torque'] == pytest.approx(rms / 0.134, rel=1e-12)
+    assert d['ratios']['peak_torque'] == pytest.approx(s['motor_torque_peak_nm'] / 0.8, rel=1e-12)
+    assert d['ratios']['speed'] == pytest.approx(0.8, rel=1e-12)
+    # 40 of the 201 samples in the cycles on the line: 20 %
+    assert d['envelope_time_fraction'] == pytest.approx(40 / inside.sum(), abs=1 / inside.sum())
+    assert d['binding'] == ['continuous_torque', 'torque_speed_envelope']
+    # a healthy run has no drive block
+    assert 'drive' not in summarise(_series(), 'healthy', [(0.5, 1.5)])

@@ -69,8 +69,9 @@ EXTRA_FIELDS: dict[str, float] = {
 }
 
 #: OrthosisParams fields that the motor choice sets (not allowed in a design file).
-MOTOR_SET_FIELDS = ('motor_peak_torque_nm', 'motor_max_speed_rad_s', 'motor_rotor_inertia_kg_m2',
-                    'drive_unit_mass_kg')
+MOTOR_SET_FIELDS = ('motor_peak_torque_nm', 'motor_continuous_torque_nm', 'motor_stall_torque_nm',
+                    'motor_no_load_speed_rad_s', 'motor_torque_constant_nm_a', 'motor_max_speed_rad_s',
+                    'motor_rotor_inertia_kg_m2', 'drive_unit_mass_kg')
 
 ORTHOSIS_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(OrthosisParams))
 DESIGN_FIELDS: tuple[str, ...] = tuple(
@@ -93,13 +94,17 @@ class Motor:
     name: str
     peak_torque_nm: float
     continuous_torque_nm: float
+    stall_torque_nm: float
+    no_load_speed_rad_s: float
+    torque_constant_nm_a: float
     max_speed_rad_s: float
     mass_kg: float
     rotor_inertia_kg_m2: float
     source: str = ''
 
 
-_MOTOR_FIELDS = ('peak_torque_nm', 'continuous_torque_nm', 'max_speed_rad_s', 'mass_kg',
+_MOTOR_FIELDS = ('peak_torque_nm', 'continuous_torque_nm', 'stall_torque_nm', 'no_load_speed_rad_s',
+                 'torque_constant_nm_a', 'max_speed_rad_s', 'mass_kg',
                  'rotor_inertia_kg_m2')
 
 
@@ -164,7 +169,10 @@ class Design:
     def orthosis_params(self) -> OrthosisParams:
         """The knee_model orthosis parameters of this design (motor fields from the catalogue)."""
         vals = {k: v for k, v in self.values.items() if k in ORTHOSIS_FIELDS}
-        vals['motor_peak_torque_nm'] = self.motor.peak_torque_nm
+        m = self.motor
+        vals.update(motor_peak_torque_nm=m.peak_torque_nm, motor_continuous_torque_nm=m.continuous_torque_nm,
+                    motor_stall_torque_nm=m.stall_torque_nm, motor_no_load_speed_rad_s=m.no_load_speed_rad_s,
+                    motor_torque_constant_nm_a=m.torque_constant_nm_a)
         vals['motor_max_speed_rad_s'] = self.motor.max_speed_rad_s
         vals['motor_rotor_inertia_kg_m2'] = self.motor.rotor_inertia_kg_m2
         vals['drive_unit_mass_kg'] = self.values['drive_housing_mass_kg'] + self.motor.mass_kg

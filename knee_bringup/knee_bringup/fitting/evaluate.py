@@ -361,7 +361,8 @@ def _evaluate(design: Design, ctx: EvalContext) -> dict[str, Any]:
             segments.append(seg)
     drive = DriveLimits(motor_peak_torque_nm=design.motor.peak_torque_nm,
                         motor_continuous_torque_nm=design.motor.continuous_torque_nm,
-                        motor_max_speed_rad_s=design.motor.max_speed_rad_s,
+                        motor_max_speed_rad_s=min(design.motor.max_speed_rad_s,
+                                                  design.motor.no_load_speed_rad_s),
                         screw_lead_m=op.screw_lead_m,
                         screw_dynamic_load_rating_n=design.value('screw_dynamic_load_rating_n'))
     straps = StrapAreas(thigh_width_m=design.value('thigh_strap_width_m'),

@@ -28,6 +28,10 @@ DISCOMFORT_PRESSURE_PA = 13.7e3
 """ANCHORS.md: circumferential pressure at the knee, discomfort 13.7-30.4 kPa (lower end)."""
 PAIN_PRESSURE_PA = 52.9e3
 """ANCHORS.md: circumferential pressure at the knee, pain 52.9-60.6 kPa (lower end)."""
+THIGH_AXIAL_COMFORT_N = 867.0
+"""ANCHORS.md: axial comfort limit of the thigh, 867 +- 296 N (Yandell 2020, mean)."""
+SHANK_AXIAL_COMFORT_N = 702.0
+"""ANCHORS.md: axial comfort limit of the shank, 702 +- 220 N (Yandell 2020, mean)."""
 THIGH_PAIN_FORCE_N = 35.0
 """ANCHORS.md: thigh pain threshold over 20 cm^2, 35-89 N (Kozinc 2021, lower end)."""
 ATT_FAILURE_M = 0.005
@@ -132,7 +136,9 @@ def positive_work_j(power_w: np.ndarray, time_s: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class DriveLimits:
-    """Motor limits and screw data a design brings to its metrics."""
+    """Motor limits and screw data a design brings to its metrics (``motor_max_speed_rad_s``:
+    the highest speed the drive reaches, the lower of its speed command limit and the motor's
+    no-load speed)."""
 
     motor_peak_torque_nm: float
     motor_continuous_torque_nm: float
