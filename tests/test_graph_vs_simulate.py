@@ -62,23 +62,35 @@ def _stamp_ns(msg: object) -> int:
     return st.sec * 1_000_000_000 + st.nanosec
 
 
+#: the patient of the assist run: a weak quadriceps (a tenth of the healthy force limit)
+ASSIST_STRENGTH = 0.1
+#: the quadriceps strength each mode's summary records
+STRENGTH = {'healthy': 1.0, 'orthosis': 0.0, 'assist': ASSIST_STRENGTH}
+
+
 @pytest.fixture(scope='module', params=['healthy', 'orthosis', 'healthy-stance',
-                                        'orthosis-stance'])
+                                        'orthosis-stance', 'assist-stance'])
 def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str], bool]:
     mode, _, variant = request.param.partition('-')
     stance = variant == 'stance'
     base = tmp_path_factory.mktemp(f'graph-{request.param}')
+    params: list[str] = []
+    if mode == 'assist':
+        (base / 'patient.yaml').write_text(
+            f'model_node:\n  ros__parameters:\n    quadriceps_strength: {ASSIST_STRENGTH}\n')
+        params = ['--params', str(base / 'patient.yaml')]
     # offline first: it builds the C plant step and MPC into the on-disk cache synchronously, so
     # the model node (which swaps in its C step from a background build) integrates with the same
     # machine code from the first period on (the VM's last bits differ; docs/graph.md)
-    simulate(mode, bundled_input(), base / 'simulate', side='left', stance=stance)
+    simulate(mode, bundled_input(), base / 'simulate', side='left', stance=stance,
+             params_path=params[1] if params else None)
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # two graphs at once on this machine (issue 15): each must be its own island, equal to
     # knee simulate; without isolation they took each other's messages
     procs = [subprocess.Popen(
         [sys.executable, '-m', 'knee_bringup.launcher', '--mode', mode, '--side', 'left',
-         '--out', str(base / name)] + (['--stance'] if stance else []),
+         '--out', str(base / name)] + (['--stance'] if stance else []) + params,
         env=env, cwd=base, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         for name in ('launch', 'launch-twin')]
     logs = [p.communicate(timeout=300)[0] for p in procs]
@@ -112,7 +124,7 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
     status = msgs[STATUS_TOPIC]
     assert len(commands) == len(status) == len(msgs['/knee/reference']) == t_state.size
     assert np.array_equal(np.array(sorted(_stamp_ns(s) for s in status)), t_state)
-    if mode == 'orthosis':
+    if mode != 'healthy':
         assert len(msgs['/orthosis/joint_states']) == t_state.size
     # the foot's load the model node takes with --stance (published either way)
     assert len(msgs['/mocap/left/ankle_wrench']) == LEFT_ANKLE_WRENCHES
@@ -167,9 +179,13 @@ def test_graph_equals_simulate(runs, name: str) -> None:
         assert summary[key] == pytest.approx(offline_summary[key], rel=0.05, abs=0.05), key
     # the loads in body weights are over the model subject's weight, the same in both runs
     assert summary['body_mass_kg'] == offline_summary['body_mass_kg'] > 0.0
-    # the patient's quadriceps: healthy by default, none in the orthosis's passive knee
-    assert summary['quadriceps_strength'] == offline_summary['quadriceps_strength'] == (
-        1.0 if mode == 'healthy' else 0.0)
+    # the patient's quadriceps: healthy by default, none in the orthosis's passive knee, the
+    # weak patient's in assist mode
+    assert summary['quadriceps_strength'] == offline_summary['quadriceps_strength'] == STRENGTH[mode]
+    # the drive against its ratings: the same in both wherever the orthosis is fitted
+    if mode != 'healthy':
+        assert summary['drive']['binding'] == offline_summary['drive']['binding']
+        assert summary['motor_torque_rms_nm'] == pytest.approx(offline_summary['motor_torque_rms_nm'], rel=0.02)
     assert summary['model_validity_violations'] == offline_summary['model_validity_violations']
     assert summary['faults'] == offline_summary['faults'] == []
     # the plant's knee moment against the recording's inverse dynamics: a number in a healthy
@@ -196,7 +212,9 @@ def _loading_response_contact_bw(run: Path, cycles: list) -> list[float]:
 def test_stance_loads_reach_the_graphs_plant(runs, name: str) -> None:
     """--stance: the model node's plant carries the foot's load as knee simulate --stance's
     does: in loading response the healthy knee's contact is over 2 body weights (thigh only:
-    under 1 BW), the orthosis knee's over 1.2 BW (thigh only: about 0), equal in both."""
+    under 1 BW), the orthosis knee's over 1.2 BW (thigh only: about 0), the weak patient's knee
+    in assist mode, with its quadriceps at up to its 600 N limit and the orthosis carrying the
+    rest, over 1.2 BW too (measured 1.82, 1.70 BW), equal in both."""
     mode, launch, offline, _, stance = runs
     cycles = json.loads((offline / 'summary.json').read_text())['cycle_windows_s']
     graph = _loading_response_contact_bw(launch.parent / name, cycles)

@@ -212,7 +212,7 @@ class RunScenes:
 
         q = np.radians(at(SIMULATED_KNEE.column))
         tensions = {name: at(col) for name, col in RUN_TENSION_COLUMNS.items() if run.has(col)}
-        if run.mode == 'orthosis':
+        if run.mode != 'healthy':
             return self.builder.scene(q, np.radians(at('hinge_angle_deg')),
                                       at('thigh_strap_displacement_mm') / 1000.0, tensions)
         return self.builder.scene(q, tensions_n=tensions)

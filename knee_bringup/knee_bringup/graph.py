@@ -35,9 +35,12 @@ from pathlib import Path
 from typing import Union
 
 from knee_mocap.topics import kinetics_topics
+from knee_model.plant import MODES as PLANT_MODES
+from knee_model.plant import fits_orthosis
 
-#: the run modes (contract: ``--mode healthy|orthosis``).
-MODES: tuple[str, ...] = ('healthy', 'orthosis')
+#: the run modes (contract: ``--mode healthy|orthosis``; addition: ``assist``,
+#: ``knee_model.plant.MODES``).
+MODES: tuple[str, ...] = PLANT_MODES
 #: measurement streams the controller can follow (``/mocap/imu/joint_states`` is "controller
 #: optional" in the contract); the non-default one is a remapping of the controller's input.
 MEASUREMENTS: tuple[str, ...] = ('vicon', 'imu')
@@ -73,6 +76,7 @@ MODEL_STATUS_TOPIC = '/knee/model_status'
 COMMAND_TOPIC: dict[str, str] = {
     'healthy': '/knee/quadriceps_length_cmd',
     'orthosis': '/orthosis/screw_length_cmd',
+    'assist': '/orthosis/screw_length_cmd',
 }
 #: the measured stream the run is timed by (its silence ends a run, see the launcher).
 MEASUREMENT_TOPIC: dict[str, str] = {
@@ -85,6 +89,7 @@ MEASUREMENT_TOPIC: dict[str, str] = {
 MODEL_PARAM_FILES: dict[str, tuple[tuple[str, str], ...]] = {
     'healthy': (('knee_model', 'config/knee_model.yaml'),),
     'orthosis': (('knee_model', 'config/knee_model.yaml'), ('knee_model', 'config/orthosis.yaml')),
+    'assist': (('knee_model', 'config/knee_model.yaml'), ('knee_model', 'config/orthosis.yaml')),
 }
 
 
@@ -140,7 +145,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
         raise ValueError(f"measurement {measurement!r}: expected one of {', '.join(MEASUREMENTS)}")
     command = COMMAND_TOPIC[mode]
     state_topics: tuple[str, ...] = ('/knee/joint_states',)
-    if mode == 'orthosis':
+    if fits_orthosis(mode):
         state_topics += ('/orthosis/joint_states',)
     controller_remap: tuple[tuple[str, str], ...] = ()
     if measurement != 'vicon':

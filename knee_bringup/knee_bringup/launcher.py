@@ -1,6 +1,6 @@
 """``knee launch``: start the ROS graph as separate processes, record it, write the run directory.
 
-    knee launch --mode healthy|orthosis --input FILE [--params FILE] [--realtime]
+    knee launch --mode healthy|orthosis|assist --input FILE [--params FILE] [--realtime]
                 [--out DIR] [--bag DIR] [--bag-format mcap|sqlite3] [--side left|right]
 
 1. The nodes of :func:`knee_bringup.graph.build_graph` are started as processes
@@ -64,6 +64,7 @@ from knee_bringup.graph import (
     resolve,
     runs_node_process,
 )
+from knee_model.plant import fits_orthosis
 from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
                                     check_domain, child_environment, environment_domain,
                                     lease_free_domain, set_launcher_environment)
@@ -530,7 +531,7 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
                                    input_path=plan.input, side=plan.side, body_mass_kg=mass,
                                    inverse_dynamics=moment,
-                                   drive=model_drive(plan.params) if plan.mode == 'orthosis' else None)
+                                   drive=model_drive(plan.params) if fits_orthosis(plan.mode) else None)
     except (BagError, OSError, ValueError) as exc:
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1

@@ -33,7 +33,7 @@ from knee_bringup.runfiles import (INVERSE_DYNAMICS_KNEE_MOMENT, LOADS, MODEL_KN
 MEASURED_STYLE = {'color': 'tab:blue', 'linestyle': '-', 'linewidth': 1.6}
 SIMULATED_STYLE = {'color': 'tab:red', 'linestyle': '--', 'linewidth': 1.6}
 #: colours of the runs when a healthy and an orthosis run are compared.
-MODE_COLOURS = {'healthy': 'tab:green', 'orthosis': 'tab:purple'}
+MODE_COLOURS = {'healthy': 'tab:green', 'orthosis': 'tab:purple', 'assist': 'tab:orange'}
 DPI = 120
 #: the tracked reference is drawn when it departs from the measured angle by more than this (deg).
 REFERENCE_SHOWN_ABOVE_DEG = 0.05
@@ -46,6 +46,7 @@ NORMATIVE_LABEL = 'normative mean (Schwartz et al. 2008; the source gives no SD)
 FIGURE_TITLES = {
     'healthy': 'healthy knee model vs motion capture (cf. thesis Fig. 7.3)',
     'orthosis': 'knee + orthosis model vs motion capture (cf. thesis Fig. 7.5)',
+    'assist': "weak patient's knee + orthosis model vs motion capture",
 }
 
 
@@ -233,7 +234,7 @@ def drive_figure(analysis: RunAnalysis) -> Figure:
     ax.plot(ws, up, color='k', linewidth=1.4, label='envelope: current limit and torque-speed line')
     ax.plot(ws, down, color='k', linewidth=1.4)
     ax.axhspan(-t_c, t_c, color='tab:green', alpha=0.12, label=f'continuous torque ±{t_c:g} N·m')
-    ax.scatter(w, tau, s=4, color=MODE_COLOURS['orthosis'], alpha=0.5,
+    ax.scatter(w, tau, s=4, color=MODE_COLOURS[run.mode], alpha=0.5,
                label=f'operating points over {len(analysis.cycles)} gait cycle(s)')
     ax.axhline(0.0, color='0.6', linewidth=0.6)
     ax.axvline(0.0, color='0.6', linewidth=0.6)

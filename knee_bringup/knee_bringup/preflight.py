@@ -140,7 +140,7 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
         subj = load_subject(subject)
         knee = subject_knee_params(subj, side, model_path)
     del knee
-    if mode == 'orthosis':
+    if mode != 'healthy':
         from knee_model.orthosis import load_orthosis_params
         load_orthosis_params(model_path)
     check_recording(input_path, side, recording_subject(subj))

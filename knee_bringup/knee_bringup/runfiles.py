@@ -139,7 +139,7 @@ def read_summary(path: Path) -> dict[str, Any]:
         raise RunFileError(f"{path}: key 'mode' is {data['mode']!r}, expected one of {MODES}")
     if data['side'] not in SIDES:
         raise RunFileError(f"{path}: key 'side' is {data['side']!r}, expected one of {SIDES}")
-    if data['mode'] == 'orthosis':
+    if data['mode'] != 'healthy':
         for key in SUMMARY_ORTHOSIS_KEYS:
             if key not in data:
                 raise RunFileError(f"{path}: key '{key}' missing (orthosis mode)")
@@ -167,7 +167,7 @@ def read_timeseries(path: Path, mode: str) -> dict[str, np.ndarray]:
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         raise RunFileError(f"{path}: column '{dup}' appears twice")
-    required = TIMESERIES_COLUMNS + (TIMESERIES_ORTHOSIS_COLUMNS if mode == 'orthosis' else ())
+    required = TIMESERIES_COLUMNS + (TIMESERIES_ORTHOSIS_COLUMNS if mode != 'healthy' else ())
     for col in required:
         if col not in header:
             raise RunFileError(f"{path}: column '{col}' missing ({mode} mode)")

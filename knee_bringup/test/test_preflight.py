@@ -198,6 +198,22 @@ def _start_launch(tmp_path: Path) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
+def _wait_for_imports(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
+    """Until the command's own imports have begun: the first extension module from the
+    environment's site-packages is mapped (numpy's, imported by knee_bringup's modules).  Before
+    that the interpreter is still initialising (its ``site`` module), where no program can catch
+    a signal: on a loaded machine that takes longer than a tenth of a second."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            maps = psutil.Process(proc.pid).memory_maps()
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            return
+        if any('site-packages' in m.path and m.path.endswith('.so') for m in maps):
+            return
+        time.sleep(0.01)
+
+
 def _read_until(proc: subprocess.Popen[str], marker: str) -> list[str]:
     assert proc.stdout is not None
     lines = []
@@ -208,7 +224,7 @@ def _read_until(proc: subprocess.Popen[str], marker: str) -> list[str]:
     raise AssertionError(f'{marker!r} never came:\n' + '\n'.join(lines))
 
 
-#: moments of the start-up: the command's imports (0.1 s, 0.3 s after it started), the checks,
+#: moments of the start-up: the command's imports (0.1 s, 0.3 s after they began), the checks,
 #: each node's start, a node's first line, readiness
 MOMENTS = ('0.1 s', '0.3 s', '1.0 s', '[launch] ROS domain', '[recorder]', '[controller]',
            'starting the replay')
@@ -219,6 +235,7 @@ MOMENTS = ('0.1 s', '0.3 s', '1.0 s', '[launch] ROS domain', '[recorder]', '[con
 def test_a_stop_during_start_up_is_no_traceback(tmp_path: Path, sig: int, moment: str) -> None:
     proc = _start_launch(tmp_path)
     if moment.endswith(' s'):
+        _wait_for_imports(proc)
         time.sleep(float(moment[:-2]))      # not a limit: a moment of the command's imports
         lines = []
     else:

@@ -293,11 +293,14 @@ class KneeDynamics:
     exogenous_names = EXOGENOUS_NAMES
 
     def __init__(self, params: KneeParams | None = None, gravity_m_s2: float = STANDARD_GRAVITY_M_S2,
-                 actuated: bool = True, linkage: KneeLinkage | None = None):
+                 actuated: bool = True, linkage: KneeLinkage | None = None, intent_driven: bool = False):
         self.params = params if params is not None else default_params()
         self.linkage = linkage if linkage is not None else KneeLinkage(self.params)
         self.gravity_m_s2 = float(gravity_m_s2)
         self.actuated = bool(actuated)
+        #: the muscles follow the intended knee angle of ``w`` (:meth:`intent_setpoint_sx`), not
+        #: the input ``u`` (assist mode, :class:`AssistedKnee`)
+        self.intent_driven = bool(intent_driven)
         self.hip_position_m = self.params.hip_position_m
         self.nx, self.nu, self.nw = 2, 1, inputs.NW
         self.u_min, self.u_max = self.linkage.quadriceps_length_range_m
@@ -347,13 +350,27 @@ class KneeDynamics:
         return k * wd * (ca.exp((p.passive_extension_limit_rad - q) / wd)
                          + ca.exp((q - p.passive_flexion_limit_rad) / wd))
 
-    def muscle_forces_sx(self, q: Any, qd: Any, u: Any, pose: dict[str, Any]) -> dict[str, Any]:
-        """Servo force, quadriceps and hamstring tensions (N), arms (m) and generalised force."""
+    def intent_setpoint_sx(self, w: Any) -> tuple[Any, Any]:
+        """The quadriceps length (m) at the knee angle the patient intends and its rate (m/s),
+        from ``w``'s ``intended_knee_flexion_rad`` and ``intended_knee_flexion_rate_rad_s``."""
+        wn = inputs.named(w)
+        qs = ca.SX.sym('q_intended')
+        lq = self.linkage.pose_sx(qs)['quadriceps_length_m']
+        f = ca.Function('intended_length', [qs], [lq, ca.jacobian(lq, qs)])
+        length, arm = f(wn['intended_knee_flexion_rad'])
+        return length, arm * wn['intended_knee_flexion_rate_rad_s']
+
+    def muscle_forces_sx(self, q: Any, qd: Any, u: Any, pose: dict[str, Any],
+                         u_rate: Any = 0.0) -> dict[str, Any]:
+        """Servo force, quadriceps and hamstring tensions (N), arms (m) and generalised force.
+        The servo's damping acts on the quadriceps length's rate less the set-point's rate
+        ``u_rate`` (0 for a commanded set-point, whose commander, the MPC, leads it; the
+        intended length's rate for the patient's own muscles)."""
         p = self.params
         lq, lh = pose['quadriceps_length_m'], pose['hamstring_length_m']
         arm_q = ca.jacobian(lq, q)
         arm_h = -ca.jacobian(lh, q)
-        servo = p.quadriceps_stiffness_n_m * (lq - u) + p.quadriceps_damping_n_s_m * arm_q * qd
+        servo = p.quadriceps_stiffness_n_m * (lq - u) + p.quadriceps_damping_n_s_m * (arm_q * qd - u_rate)
         s = p.force_smoothing_n
         # the patient's strength scales the limit; none at all: no quadriceps force
         f_max = p.quadriceps_strength * p.quadriceps_max_force_n
@@ -374,7 +391,8 @@ class KneeDynamics:
         mass, q_frame, kinetic, potential = lagrange_terms_1dof(bodies, q, qd, w, hip, self.gravity_m_s2)
         q_frame = q_frame + self.ankle_force_sx(q, pose, w)
         q_pass = self.passive_moment_sx(q, qd)
-        mus = self.muscle_forces_sx(q, qd, u[0], pose)
+        set_point, set_rate = self.intent_setpoint_sx(w) if self.intent_driven else (u[0], 0.0)
+        mus = self.muscle_forces_sx(q, qd, set_point, pose, set_rate)
         qdd = (q_frame + q_pass + mus['moment_nm']) / mass
         self._qdd_sx = qdd
         qdd_given = ca.SX.sym('qdd')
@@ -409,9 +427,10 @@ class KneeDynamics:
         # static set-point: qdd(q, 0, u, w) = 0 solved for u
         pq = ca.SX.sym('pq', 1 + inputs.NW)                     # [q, w]
         res = ca.substitute(qdd, ca.vertcat(x, w), ca.vertcat(pq[0], 0.0, pq[1:]))
+        # (none where no muscle force depends on the set-point: no strength and no hamstrings)
         self._static_solver: ca.Function | None = ca.rootfinder(
             'static_u', 'newton', ca.Function('r', [u, pq], [res]),
-            {'abstol': 1e-12, 'max_iter': 100}) if self.actuated else None
+            {'abstol': 1e-12, 'max_iter': 100}) if self.actuated and ca.depends_on(res, u) else None
 
     # ------------------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray | float, w: np.ndarray, dt: float) -> np.ndarray:
@@ -452,7 +471,9 @@ class KneeDynamics:
         if not self.actuated:
             raise ValueError('input_for_static: the passive knee has no input')
         w = inputs.zeros() if w is None else inputs.check(w, 'input_for_static')
-        assert self._static_solver is not None          # built by _build for an actuated knee
+        if self._static_solver is None:
+            raise ValueError('input_for_static: the knee has no muscle force to hold a pose '
+                             '(quadriceps_strength 0 and hamstring_max_force_n 0)')
         guess = float(self.linkage.pose_function(q=float(q_rad))['quadriceps_length_m'])
         sol = float(self._static_solver(guess, np.r_[float(q_rad), w]))
         if not math.isfinite(sol):
@@ -645,16 +666,29 @@ class PassiveKnee:
     """The knee without muscles as the ``KneeTerms`` an orthosis model couples to.
 
     ``hip_position_m``, ``tibia_pose_sx(q)``, ``mass_sx(q)``, ``passive_force_sx(q, qdot, w)``
-    (gravity, femur motion, velocity terms, passive moment), ``energy_sx`` and ``outputs(q, qdot,
-    w, tibia_force_n, tibia_point_m)`` (ligament tensions with an external force on the tibia).
+    (gravity, femur motion, velocity terms, passive moment), ``energy_sx``,
+    ``muscle_setpoint_sx(w)`` (the quadriceps set-point its outputs are taken at: none here) and
+    ``outputs(q, qdot, w, tibia_force_n, tibia_point_m)`` (ligament tensions with an external
+    force on the tibia).
     """
 
+    #: whether the knee's own muscles act, following the intended angle (:class:`AssistedKnee`)
+    actuated = False
+
     def __init__(self, params: KneeParams | None = None, gravity_m_s2: float = STANDARD_GRAVITY_M_S2):
-        self.dynamics = KneeDynamics(params, gravity_m_s2, actuated=False)
+        self.dynamics = KneeDynamics(params, gravity_m_s2, actuated=self.actuated,
+                                     intent_driven=self.actuated)
         self.params = self.dynamics.params
         self.linkage = self.dynamics.linkage
         self.hip_position_m = self.dynamics.hip_position_m
         self._g = float(gravity_m_s2)
+        wi = inputs.symbol()
+        self._setpoint_function = ca.Function('muscle_setpoint', [wi], [self.muscle_setpoint_sx(wi)])
+
+    def muscle_setpoint_sx(self, w: Any) -> Any:
+        """The quadriceps length set-point of the knee's own muscles (m) under ``w``: 0, unused
+        (no muscles)."""
+        return 0.0 * w[0]
 
     def tibia_pose_sx(self, q: Any) -> tuple[Any, Any]:
         """Tibia frame origin (femur frame, m) and rotation about +z (rad)."""
@@ -672,9 +706,14 @@ class PassiveKnee:
 
     def passive_force_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         """Generalised force of gravity, femur and hip motion, velocity terms, the foot's load at
-        the ankle and the passive moment (N m)."""
-        return (self._terms(q, qdot, w)[1] + self.dynamics.ankle_force_sx(q, self.linkage.pose_sx(q), w)
-                + self.dynamics.passive_moment_sx(q, qdot))
+        the ankle and the passive moment (N m); with :attr:`actuated`, the muscles' moment too."""
+        pose = self.linkage.pose_sx(q)
+        force = (self._terms(q, qdot, w)[1] + self.dynamics.ankle_force_sx(q, pose, w)
+                 + self.dynamics.passive_moment_sx(q, qdot))
+        if self.actuated:
+            set_point, set_rate = self.dynamics.intent_setpoint_sx(w)
+            force = force + self.dynamics.muscle_forces_sx(q, qdot, set_point, pose, set_rate)['moment_nm']
+        return force
 
     def energy_sx(self, q: Any, qdot: Any, w: Any) -> Any:
         """Kinetic + gravitational + passive elastic energy (J)."""
@@ -694,8 +733,25 @@ class PassiveKnee:
             r = np.asarray(tibia_point_m, float) - origin
             dpoint = np.asarray(jac(q_f)).ravel() - np.array([-r[1], r[0]])   # omega = -1 per unit qdot
             q_ext = float(np.asarray(tibia_force_n, float) @ dpoint)
-            xdot = np.asarray(self.dynamics.f([q_f, float(qdot)], [0.0], np.asarray(w, float))).ravel()
+            u = float(self._setpoint_function(np.asarray(w, float)))
+            xdot = np.asarray(self.dynamics.f([q_f, float(qdot)], [u], np.asarray(w, float))).ravel()
             m = float(self.dynamics.mass_function(q_f))
             qdd_rad_s2 = float(xdot[1]) + q_ext / m
-        return self.dynamics.outputs(np.array([q, qdot]), 0.0, w, tibia_force_n, tibia_point_m, qdd_rad_s2)
+        u = float(self._setpoint_function(np.asarray(w, float)))
+        return self.dynamics.outputs(np.array([q, qdot]), u, w, tibia_force_n, tibia_point_m, qdd_rad_s2)
+
+
+class AssistedKnee(PassiveKnee):
+    """The patient's knee in the orthosis with its own, weakened muscles (assist mode, issue 9
+    section 2): the quadriceps and hamstrings act as in healthy mode (the same servo and force
+    limits, the quadriceps limited to ``quadriceps_strength`` of its healthy force), but nobody
+    commands them: their set-point is the quadriceps length at the knee angle the patient intends
+    (the exogenous ``intended_knee_flexion_rad``, the recorded angle), so the muscles follow the
+    movement as far as their force allows, and the orthosis supplies the rest."""
+
+    actuated = True
+
+    def muscle_setpoint_sx(self, w: Any) -> Any:
+        """The quadriceps length (m) at the intended knee angle of ``w``."""
+        return self.dynamics.intent_setpoint_sx(w)[0]
 

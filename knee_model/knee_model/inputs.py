@@ -87,6 +87,12 @@ SIGNALS: tuple[Signal, ...] = (
     Signal('ankle_moment_nm', 'N*m', "the foot's load on the shank: the moment about the ankle "
            'centre, about the flexion axis +z (the right; + turns the toes up)', True,
            required=False),
+    Signal('intended_knee_flexion_rad', 'rad', "the knee flexion the patient's own muscles aim "
+           'for (assist mode: the recorded knee angle; their set-point is the quadriceps length '
+           'there)', True, required=False),
+    Signal('intended_knee_flexion_rate_rad_s', 'rad/s', 'the rate of the intended knee flexion '
+           "(the recorded knee's; the muscles' damping acts on the error's rate)", False,
+           required=False),
 )
 #: the names of :data:`SIGNALS`, in the order of ``w``.
 NAMES: tuple[str, ...] = tuple(s.name for s in SIGNALS)
@@ -225,6 +231,9 @@ THIGH_SIGNALS: tuple[str, str, str] = ('thigh_angle_rad', 'thigh_rate_rad_s', 't
 HIP_SIGNALS: tuple[str, str] = ('hip_acc_x_m_s2', 'hip_acc_y_m_s2')
 ANKLE_SIGNALS: tuple[str, str, str] = ('ankle_force_anterior_n', 'ankle_force_proximal_n',
                                        'ankle_moment_nm')
+#: the signal of the patient's intent (assist mode): the knee angle the recording's frame gives
+#: beside the thigh (``<side>_knee_flexion`` of the same JointState in the graph).
+INTENT_SIGNALS: tuple[str, str] = ('intended_knee_flexion_rad', 'intended_knee_flexion_rate_rad_s')
 
 
 @dataclass(frozen=True)
@@ -356,6 +365,9 @@ def recorded(angles: Any, side: str, kinetics: Any | None = None, hip_motion: bo
     if kinetics is not None:
         valid &= measured           # the load is unknown where it was not measured
     signals.update(zip(ANKLE_SIGNALS, load.T))
+    for name, attr in zip(INTENT_SIGNALS, ('flexion_rad', 'flexion_rate_rad_s')):
+        values = getattr(angles, attr, {}).get(side)
+        signals[name] = np.zeros(n) if values is None else np.asarray(values, dtype=float)
     return RecordedInputs(signals={name: signals[name] for name in NAMES}, valid=valid,
                           load_measured=measured, notes=tuple(notes))
 

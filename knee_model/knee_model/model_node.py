@@ -42,7 +42,7 @@ import time
 from typing import Any
 
 from knee_model.params import PARAMETER_SPECS, default_params, params_from_mapping
-from knee_model.plant import (KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant,
+from knee_model.plant import (KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant, fits_orthosis,
                               StanceInput, ThighInput, joint_rows)
 
 NODE_NAME = 'model_node'
@@ -65,7 +65,9 @@ MODEL_STATUS_PERIOD_NS = 1_000_000_000
 
 #: node parameters: name -> (default, description, (min, max) or choices)
 NODE_PARAMETERS: dict[str, tuple[Any, str, Any]] = {
-    'mode': ('healthy', 'healthy: quadriceps drives the knee; orthosis: passive knee moved by the orthosis', MODES),
+    'mode': ('healthy', 'healthy: quadriceps drives the knee; orthosis: passive knee moved by the orthosis; '
+             "assist: the patient's weak muscles follow the recorded knee angle, the orthosis supplies the rest",
+             MODES),
     'side': ('right', 'side whose thigh inclination (from /mocap/vicon/joint_states) moves the femur', SIDES),
     'integration_rate_hz': (1000.0, 'internal RK4 rate, Hz', (50.0, 20000.0)),
     'publish_rate_hz': (250.0, 'rate of /knee/joint_states, Hz', (1.0, 2000.0)),
@@ -142,11 +144,15 @@ def make_node_class() -> type:
                 params = without_foot(params)
             self.mode, self.side = mode, side
             model = None
-            if mode == 'orthosis':
+            if fits_orthosis(mode):
+                from knee_model.dynamics import AssistedKnee
                 from knee_model.orthosis import OrthosisDynamics
                 from knee_model.orthosis import params_from_mapping as orthosis_from_mapping
                 model = OrthosisDynamics(params, orthosis_from_mapping(
-                    {n: gp(n) for n in ORTHOSIS_PARAMETER_SPECS}, 'model_node parameters'))
+                    {n: gp(n) for n in ORTHOSIS_PARAMETER_SPECS}, 'model_node parameters'),
+                    knee=AssistedKnee(params) if mode == 'assist' else None)
+            #: assist: the knee angle the patient intends (the latest finite frame's)
+            self._intended = (float(gp('initial_flexion_rad')), 0.0)
             self.plant = Plant(params, mode, float(gp('integration_rate_hz')), float(gp('publish_rate_hz')),
                                float(gp('initial_flexion_rad')), compile_c=bool(gp('compile_plant')),
                                model=model)
@@ -164,7 +170,7 @@ def make_node_class() -> type:
             self._warned_no_hip = False
             self._thigh_name = f'{side}_thigh_inclination'
             self.pub_knee = self.create_publisher(JointState, KNEE_TOPIC, 10)
-            self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if mode == 'orthosis' else None
+            self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if fits_orthosis(mode) else None
             self.pub_status = self.create_publisher(DiagnosticArray, MODEL_STATUS_TOPIC, 10)
             self._status_sent: tuple[int, int] | None = None     # (violations, stamp ns)
             cmd_topic = QUAD_CMD_TOPIC if mode == 'healthy' else SCREW_CMD_TOPIC
@@ -185,7 +191,10 @@ def make_node_class() -> type:
             self._t0_ns: int | None = None      # plant time 0 on the node clock
             self._periods = 0                    # publish periods integrated since then
             # lockstep: (stamp ns, angle, rate, hip velocity, wall time received)
-            self._frames: list[tuple[int, float, float | None, tuple[float, float] | None, float]] = []
+            # lock-step frames: (stamp ns, thigh angle, thigh rate, hip velocity, intended knee
+            # angle and rate (assist), receive time)
+            self._frames: list[tuple[int, float, float | None, tuple[float, float] | None,
+                                     tuple[float, float] | None, float]] = []
             self._wait_timer: Any = None       # lockstep + stance: retries a frame awaiting its wrench
             self._command_pending = False
             self.timer = None
@@ -221,8 +230,8 @@ def make_node_class() -> type:
             if self.stance and not self._wrenches_settled(start):
                 return
             while self._frames and self._frames[0][0] <= start:
-                t_ns, angle, rate, hip, _ = self._frames.pop(0)
-                self._feed(t_ns, angle, rate, hip)
+                t_ns, angle, rate, hip, knee, _ = self._frames.pop(0)
+                self._feed(t_ns, angle, rate, hip, knee)
             self._command_pending = False
             self._step_and_publish(1)
 
@@ -232,7 +241,7 @@ def make_node_class() -> type:
             its joint states, none where the load is unknown); else retry on a wall-clock timer."""
             now = time.monotonic()
             waiting = [f for f in self._frames if f[0] <= start_ns and f[0] not in self._wrenches
-                       and now - f[4] < self._wrench_wait_s]
+                       and now - f[5] < self._wrench_wait_s]
             if not waiting:
                 if self._wait_timer is not None:
                     self._wait_timer.cancel()
@@ -248,7 +257,7 @@ def make_node_class() -> type:
             return False
 
         def _feed(self, t_ns: int, angle: float, rate: float | None,
-                  hip: tuple[float, float] | None) -> bool:
+                  hip: tuple[float, float] | None, knee: tuple[float, float] | None = None) -> bool:
             """One frame into the plant's inputs (with stance: its ankle wrench if one came);
             False if its thigh sample is rejected (not finite, out of order)."""
             if isinstance(self.inputs, StanceInput):
@@ -260,7 +269,15 @@ def make_node_class() -> type:
             else:
                 ok = self.inputs.update(t_ns * 1e-9, angle, rate)
             if ok:
-                self.plant.set_inputs(self.inputs.values)
+                values = self.inputs.values
+                if self.mode == 'assist':
+                    # the patient intends the frame's knee angle and rate (the last finite pair
+                    # kept where a frame has none)
+                    if knee is not None and all(math.isfinite(v) for v in knee):
+                        self._intended = knee
+                    values = dict(values, intended_knee_flexion_rad=self._intended[0],
+                                  intended_knee_flexion_rate_rad_s=self._intended[1])
+                self.plant.set_inputs(values)
             return ok
 
         def _lockstep_first_frame(self, msg: JointState, t_ns: int) -> None:
@@ -283,6 +300,16 @@ def make_node_class() -> type:
             self.get_logger().info(f'lockstep: plant at {math.degrees(clamped):.2f} deg, '
                                    f'{math.degrees(qd0):.1f} deg/s at t = {t_ns * 1e-9:.3f} s')
             self._publish_state(self.plant.outputs)
+
+        @staticmethod
+        def _joint_row(msg: JointState, name: str) -> tuple[float, float] | None:
+            """The position and velocity of row ``name`` of a JointState (velocity 0 when the
+            message has none), or None without the row."""
+            try:
+                i = list(msg.name).index(name)
+                return float(msg.position[i]), float(msg.velocity[i]) if len(msg.velocity) > i else 0.0
+            except (ValueError, IndexError):
+                return None
 
         def _hip_velocity(self, msg: JointState) -> tuple[float, float] | None:
             """The frame's hip centre velocity (``<side>_hip_x``, ``_hip_y`` rows), or None."""
@@ -328,6 +355,7 @@ def make_node_class() -> type:
             except (ValueError, IndexError):
                 return
             hip = self._hip_velocity(msg) if self.stance else None
+            knee = self._joint_row(msg, f'{self.side}_knee_flexion') if self.mode == 'assist' else None
             t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if self.lockstep:
                 if not (math.isfinite(angle) and (rate is None or math.isfinite(rate))) or (
@@ -335,12 +363,12 @@ def make_node_class() -> type:
                     self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                            throttle_duration_sec=1.0)
                     return
-                self._frames.append((t_ns, angle, rate, hip, time.monotonic()))
+                self._frames.append((t_ns, angle, rate, hip, knee, time.monotonic()))
                 if self._t0_ns is None:
                     self._lockstep_first_frame(msg, t_ns)
                 self._lockstep_advance()
                 return
-            if not self._feed(t_ns, angle, rate, hip):
+            if not self._feed(t_ns, angle, rate, hip, knee):
                 self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                        throttle_duration_sec=1.0)
 

@@ -672,7 +672,9 @@ class KneeTerms(Protocol):
 
     ``q`` is knee flexion (rad), ``w`` the exogenous inputs of :mod:`knee_model.inputs` (the
     femur motion).
-    The knee must be passive here: no muscle drive, only its own passive moments.
+    No one commands the knee's muscles here: the orthosis's input is the screw; a knee with
+    muscles of its own (``knee_model.dynamics.AssistedKnee``) sets them from ``w``
+    (``muscle_setpoint_sx(w)``, the quadriceps set-point its outputs are taken at).
     """
 
     hip_position_m: tuple[float, float]
@@ -936,7 +938,8 @@ class OrthosisDynamics:
         self._knee_in_function = gen is not None
         if gen is not None:
             f_eq, r_eq = equivalent_force_sx(loads[0][0], loads[0][1], loads[1][0], loads[1][1])
-            y_knee = gen(ca.vertcat(q, qd), 0.0, w, f_eq, r_eq, xdot[1])
+            u_knee = self.knee.muscle_setpoint_sx(w) if hasattr(self.knee, 'muscle_setpoint_sx') else 0.0
+            y_knee = gen(ca.vertcat(q, qd), u_knee, w, f_eq, r_eq, xdot[1])
             for i, name in enumerate(knee_dynamics.output_names):
                 outs.setdefault(name, y_knee[i])
         self.output_names = tuple(ORTHOSIS_OUTPUT_NAMES) + tuple(k for k in outs if k not in ORTHOSIS_OUTPUT_NAMES)

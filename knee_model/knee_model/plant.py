@@ -27,7 +27,19 @@ from knee_model.dynamics import KneeDynamics
 from knee_model.params import KneeParams
 from knee_model.validity import ValidityLimits, ValidityMonitor
 
-MODES = ('healthy', 'orthosis')
+#: the simulation modes: ``healthy`` (the controller commands the quadriceps), ``orthosis`` (the
+#: passive knee moved by the orthosis), ``assist`` (the patient's weakened muscles follow the
+#: movement, ``knee_model.dynamics.AssistedKnee``, and the orthosis supplies the rest).
+MODES = ('healthy', 'orthosis', 'assist')
+#: the modes with the orthosis fitted: the controller commands the ball screw, the model
+#: publishes the orthosis's joint states.
+ORTHOSIS_MODES = ('orthosis', 'assist')
+
+
+def fits_orthosis(mode: str) -> bool:
+    """Whether ``mode`` has the orthosis on the knee (:data:`ORTHOSIS_MODES`)."""
+    return mode in ORTHOSIS_MODES
+
 SIDES = ('left', 'right')
 
 #: /knee/joint_states rows: (name, position output, velocity output or None, effort output or None)
@@ -309,8 +321,9 @@ class Plant:
             if mode == 'healthy':
                 model = KneeDynamics(params)
             else:
+                from knee_model.dynamics import AssistedKnee
                 from knee_model.orthosis import OrthosisDynamics  # the other engineer's module, lazily
-                model = OrthosisDynamics(params)
+                model = OrthosisDynamics(params, knee=AssistedKnee(params) if mode == 'assist' else None)
         self.model = model
         self.u_min, self.u_max = float(model.u_min), float(model.u_max)
         if tuple(getattr(model, 'exogenous_names', inputs.NAMES)) != inputs.NAMES or int(model.nw) != inputs.NW:

@@ -174,3 +174,50 @@ def test_earlier_four_bar_shows_the_toggle_and_the_unbalanced_rest():
     before, after = h['margin'] > 0.0, h['margin'] < -1.0 * DEG
     assert np.max(h['residual'][before]) < 1e-9
     assert np.min(h['residual'][after]) > 1.0            # N: several newtons cannot be balanced
+
+
+def _thigh_and_intent(thigh_rad: float, intended_rad: float) -> np.ndarray:
+    return inputs.vector({'thigh_angle_rad': thigh_rad, 'thigh_rate_rad_s': 0.0, 'thigh_acc_rad_s2': 0.0,
+                          'intended_knee_flexion_rad': intended_rad})
+
+
+def test_assisted_knee_adds_the_patients_own_muscles_to_the_orthosis(model):
+    """Assist mode (issue 9 section 2): the knee in the orthosis with its own weakened muscles.
+    In the same state, command and inputs, the knee's acceleration differs from the passive
+    knee's by exactly the muscles' moment over the knee's inertia, the muscles being the healthy
+    model's servo driven to the quadriceps length at the intended angle (KneeDynamics with that
+    set-point), their quadriceps capped at quadriceps_strength of the healthy limit; the
+    orthosis's own rows see the muscles only through the knee's motion, so they are unchanged at
+    that instant; with no strength and no hamstrings the assisted knee is the passive one."""
+    import casadi as ca
+    from knee_model.dynamics import AssistedKnee, KneeDynamics
+
+    weak = load_knee_params().replace(quadriceps_strength=0.1)
+    assist = OrthosisDynamics(weak, load_orthosis_params(), knee=AssistedKnee(weak))
+    passive = OrthosisDynamics(weak, load_orthosis_params())
+    healthy = KneeDynamics(weak)
+    x, u = passive.static_equilibrium(40 * DEG)
+    for intended_deg in (10.0, 40.0, 70.0):
+        w = _thigh_and_intent(0.2, intended_deg * DEG)
+        xa, xp = (np.array(m.f(x, u, w)).ravel() for m in (assist, passive))
+        lq = float(healthy.linkage.pose_function(q=intended_deg * DEG)['quadriceps_length_m'])
+        q, qd = ca.SX.sym('q'), ca.SX.sym('qd')
+        muscles = healthy.muscle_forces_sx(q, qd, lq, healthy.linkage.pose_sx(q))
+        moment = ca.Function('m', [q, qd], [muscles['moment_nm']])
+        m_k = float(healthy.mass_function(x[0]))
+        assert xa[1] - xp[1] == pytest.approx(float(moment(x[0], x[1])) / m_k, rel=1e-9, abs=1e-9)
+        assert np.allclose(np.delete(xa, 1), np.delete(xp, 1), rtol=1e-12, atol=1e-12)
+        out = assist.outputs(x, u, w)
+        # the quadriceps pulls to extend toward 10 deg, within its 600 N (0.1 x 6000 N) limit;
+        # the hamstrings pull toward 70 deg
+        f_q, f_h = out['quadriceps_tension_n'], out['hamstring_tension_n']
+        assert f_q <= 0.1 * weak.quadriceps_max_force_n + 1e-6
+        if intended_deg < 40.0:
+            assert f_q > 100.0 and f_h < 1.0
+        if intended_deg > 40.0:
+            assert f_h > 100.0 and f_q < 1.0
+    limp = weak.replace(quadriceps_strength=0.0, hamstring_max_force_n=0.0)
+    w = _thigh_and_intent(0.2, 10 * DEG)
+    lame = OrthosisDynamics(limp, load_orthosis_params(), knee=AssistedKnee(limp))
+    assert np.allclose(np.array(lame.f(x, u, w)).ravel(), np.array(passive.f(x, u, w)).ravel(),
+                       rtol=1e-12, atol=1e-12)

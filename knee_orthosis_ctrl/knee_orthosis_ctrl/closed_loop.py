@@ -43,6 +43,7 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 import numpy as np
 import yaml
 from knee_model import inputs
+from knee_model.plant import MODES, fits_orthosis
 
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
@@ -97,8 +98,8 @@ class StateAssembler:
     """
 
     def __init__(self, mode: str) -> None:
-        if mode not in ('healthy', 'orthosis'):
-            raise ValueError(f"state: mode '{mode}' not one of healthy, orthosis")
+        if mode not in MODES:
+            raise ValueError(f"state: mode '{mode}' not one of {', '.join(MODES)}")
         self.mode = mode
         self.nx = 2 if mode == 'healthy' else 6
         self._last_d: tuple[float, float] | None = None
@@ -160,7 +161,7 @@ class Controller:
                        compile=compile)
         pb = self.mpc.problem
         self.recorded = reference
-        self.live = LiveReference(self.rom)
+        self.live = LiveReference(self.rom, intent=params.mode == 'assist')
         safe_q = float(self.rom.clamp(params.safe_flexion_rad))
         safe_u = float(np.asarray(model.input_for_static(safe_q)).reshape(-1)[0])
         self.limits = SupervisorLimits(
@@ -196,7 +197,7 @@ class Controller:
 
     def restart(self, u0: float | None = None, t0: float = 0.0) -> None:
         """Forget all inputs and the warm start; the supervisor starts again at ``u0``."""
-        self.live = LiveReference(self.rom)
+        self.live = LiveReference(self.rom, intent=self.params.mode == 'assist')
         self.events = []
         self.supervisor = Supervisor(self.limits, u0=u0, t0=t0, on_event=self.events.append)
         self.state = StateAssembler(self.params.mode)
@@ -342,9 +343,9 @@ def model_body_mass_kg(model: Any) -> float:
 
 def quadriceps_strength(mode: str, knee_params: Any) -> float:
     """The patient's quadriceps strength in a run of ``mode`` (the summary's
-    ``quadriceps_strength``): the knee parameters' in healthy mode, 0 in orthosis mode (the knee
-    is passive there)."""
-    return float(knee_params.quadriceps_strength) if mode == 'healthy' else 0.0
+    ``quadriceps_strength``): the knee parameters' in healthy and assist mode, 0 in orthosis mode
+    (the knee is passive there)."""
+    return 0.0 if mode == 'orthosis' else float(knee_params.quadriceps_strength)
 
 
 def build_model(mode: str, params_path: str | Path | None = None, subject: Any = None,
@@ -365,8 +366,10 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
     if mode == 'healthy':
         from knee_model.dynamics import KneeDynamics
         return KneeDynamics(knee_params)
+    from knee_model.dynamics import AssistedKnee
     from knee_model.orthosis import OrthosisDynamics, load_orthosis_params
-    return OrthosisDynamics(knee_params, load_orthosis_params(_model_params_path(params_path)))
+    return OrthosisDynamics(knee_params, load_orthosis_params(_model_params_path(params_path)),
+                            knee=AssistedKnee(knee_params) if mode == 'assist' else None)
 
 
 def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None:
@@ -483,7 +486,7 @@ class ClosedLoop:
         self.binding_phases: dict[str, list[float]] = {}
         self.outputs = plant.model.outputs(plant.x, plant.u, plant.w)
         self._columns = tuple(c for c in _OUTPUT_COLUMNS
-                              if self.mode == 'orthosis' or not c.orthosis)
+                              if fits_orthosis(self.mode) or not c.orthosis)
 
     def time_of(self, k: int) -> float:
         """The time of step ``k`` (s)."""
@@ -495,7 +498,7 @@ class ClosedLoop:
         from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS, joint_rows
         names, pos, vel, _ = joint_rows(self.outputs, KNEE_JOINTS)
         knee = {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
-        if self.mode != 'orthosis':
+        if not fits_orthosis(self.mode):
             return knee, None
         names, pos, vel, _ = joint_rows(self.outputs, ORTHOSIS_JOINTS)
         return knee, {n: (p_, v_) for n, p_, v_ in zip(names, pos, vel)}
@@ -513,16 +516,22 @@ class ClosedLoop:
         sample_t = self.clock.sample_time(float(ref.time_s[i]), t)
         angle = float(ref.w[i, inputs.INDEX['thigh_angle_rad']])
         rate = float(ref.w[i, inputs.INDEX['thigh_rate_rad_s']])
+        values: dict[str, float]
         if ref.thigh_only:
             self.thigh.update(sample_t, angle, rate)
-            plant.w = np.asarray(self.thigh.w, float)
+            values = self.thigh.values
         else:
             # stance: the hip's motion and the foot's load too, from what the mocap node
             # publishes for the frame (hip velocity rows, ankle wrench), through the model
             # node's own StanceInput
             hip_velocity, ankle = ref.stance_frame(i)
             self.stance.update(sample_t, angle, rate, hip_velocity, ankle)
-            plant.set_inputs(self.stance.values)
+            values = self.stance.values
+        if ref.carries_intent:
+            # assist: the patient intends the frame's knee angle and rate (its <side>_knee_flexion
+            # row's position and velocity)
+            values = dict(values, **{n: float(ref.w[i, inputs.INDEX[n]]) for n in inputs.INTENT_SIGNALS})
+        plant.set_inputs(values)
         if state != 'none':
             knee_js, orth_js = self.state_rows()
             if state == 'nan':
@@ -642,7 +651,7 @@ def recording_subject(subject: Any) -> dict[str, Any]:
 
 
 def recorded_reference(rec: Any, angles: Any, side: str, rom: RomLimits, stance: bool = False,
-                       subject: Any = None, source: str | Path = 'recording'
+                       subject: Any = None, source: str | Path = 'recording', intent: bool = False
                        ) -> RecordedReference:
     """The preview reference of ``side`` of a loaded recording ``rec`` (its knee angles
     ``angles``): :meth:`RecordedReference.from_knee_angles`, with ``stance`` the foot's load
@@ -651,7 +660,8 @@ def recorded_reference(rec: Any, angles: Any, side: str, rom: RomLimits, stance:
     (:func:`build_loop`) and the controller node (``reference_file``, ``stance``) build their
     reference here, so the lock-step graph previews what the offline run previews.  With
     ``stance``, a side without kinetics is a ``ValueError`` naming ``source``: the model's knee
-    has no foot of its own then, so the foot's load must be there."""
+    has no foot of its own then, so the foot's load must be there.  ``intent``: the reference
+    carries the patient's intended knee angle too (assist mode)."""
     kinetics = None
     if stance:
         from knee_mocap.kinetics import compute_kinetics
@@ -659,7 +669,7 @@ def recorded_reference(rec: Any, angles: Any, side: str, rom: RomLimits, stance:
         if side not in kinetics.joints.sides:
             raise ValueError(f'{source}: --stance needs the kinetics of side {side!r} '
                              f'(computed for: {", ".join(kinetics.joints.sides) or "none"})')
-    return RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance)
+    return RecordedReference.from_knee_angles(angles, side, rom, kinetics, stance=stance, intent=intent)
 
 
 def inverse_dynamics_knee_moment(input_path: str | Path, side: str, subject: Any = None
@@ -703,8 +713,8 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     from knee_mocap.recording import load_recording
     from knee_model.plant import Plant
 
-    if mode not in ('healthy', 'orthosis'):
-        raise ValueError(f"simulate: mode '{mode}' not one of healthy, orthosis")
+    if mode not in MODES:
+        raise ValueError(f"simulate: mode '{mode}' not one of {', '.join(MODES)}")
     input_path = Path(input_path)
     if params is None:
         params = load_controller_params(params_path, overrides={'mode': mode, 'side': side})
@@ -721,7 +731,8 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
     events = list(rec.events) if rec.events else list(detect_events(rec))
     cycles = full_cycles(events, side)
     rom = RomLimits(params.rom_min_rad, params.rom_max_rad)
-    reference = recorded_reference(rec, angles, side, rom, stance, subj, input_path)
+    reference = recorded_reference(rec, angles, side, rom, stance, subj, input_path,
+                                   intent=mode == 'assist')
 
     model = build_model(mode, params_path, subject=subj, side=side, stance=stance)
     dt = params.dt_s

@@ -46,15 +46,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from knee_model.plant import fits_orthosis
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
                                             initial_set_point, stamp_time_s)
 from knee_orthosis_ctrl.params import (PARAMETER_SPECS, ControllerParams, load_controller_params,
                                        params_from_mapping)
 from knee_orthosis_ctrl.supervisor import SupervisorEvent, SupervisorState
 
-COMMAND_TOPIC = {'healthy': '/knee/quadriceps_length_cmd', 'orthosis': '/orthosis/screw_length_cmd'}
+COMMAND_TOPIC = {'healthy': '/knee/quadriceps_length_cmd', 'orthosis': '/orthosis/screw_length_cmd',
+                 'assist': '/orthosis/screw_length_cmd'}
 #: joint-state row holding the actuator's measured set-point variable per mode.
-ACTUATOR_JOINT = {'healthy': ('knee', 'quadriceps'), 'orthosis': ('orthosis', 'ball_screw')}
+ACTUATOR_JOINT = {'healthy': ('knee', 'quadriceps'), 'orthosis': ('orthosis', 'ball_screw'),
+                  'assist': ('orthosis', 'ball_screw')}
 MOCAP_TOPIC = '/mocap/vicon/joint_states'
 KNEE_TOPIC = '/knee/joint_states'
 ORTHOSIS_TOPIC = '/orthosis/joint_states'
@@ -166,7 +169,7 @@ class ControllerNode(Node):
             if self.lockstep else qos_profile_sensor_data
         self.create_subscription(JointState, MOCAP_TOPIC, self.on_mocap, qos_profile_sensor_data)
         self.create_subscription(JointState, KNEE_TOPIC, self.on_knee, state_qos)
-        if self.mode == 'orthosis':
+        if fits_orthosis(self.mode):
             self.create_subscription(JointState, ORTHOSIS_TOPIC, self.on_orthosis, state_qos)
         self.timer = None if self.lockstep else self.create_timer(p.dt_s, self.on_timer)
         self.create_service(Trigger, RESET_SERVICE, self.on_reset_faults)
@@ -196,7 +199,8 @@ class ControllerNode(Node):
         if self.side not in angles.sides:
             raise ValueError(f'{path}: side {self.side!r} not in the recording')
         rom = RomLimits(self.params.rom_min_rad, self.params.rom_max_rad)
-        reference = recorded_reference(rec, angles, self.side, rom, self.stance, source=path)
+        reference = recorded_reference(rec, angles, self.side, rom, self.stance, source=path,
+                                       intent=self.mode == 'assist')
         reference.repeat = int(self.get_parameter('reference_repeat').value)
         return reference
 
@@ -298,7 +302,7 @@ class ControllerNode(Node):
                 self._knee = rows
             else:
                 self._orthosis = rows
-            if self._knee is None or (self.mode == 'orthosis' and self._orthosis is None):
+            if self._knee is None or (fits_orthosis(self.mode) and self._orthosis is None):
                 return
             with self._lock:
                 if self.controller is None:
@@ -306,7 +310,7 @@ class ControllerNode(Node):
                 now = self._now()
                 if self.lockstep:       # the plant's time: states of one tick share a stamp
                     now = raw
-                    if self.mode == 'orthosis' and (self._state_stamp.get(KNEE_TOPIC) !=
+                    if fits_orthosis(self.mode) and (self._state_stamp.get(KNEE_TOPIC) !=
                                                     self._state_stamp.get(ORTHOSIS_TOPIC)):
                         return          # the other half of this tick's state is still coming
                 if not self.controller.offer_state(now, self._knee, self._orthosis):

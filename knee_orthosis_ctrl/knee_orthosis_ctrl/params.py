@@ -27,13 +27,15 @@ from typing import Any, Mapping
 import yaml
 
 from knee_model.params import WILDCARD_SECTION, check_parameter_names, unknown_name_message
+from knee_model.plant import MODES as PLANT_MODES
 
 #: node name whose ``ros__parameters`` section holds the controller parameters.
 NODE_NAME = 'controller_node'
 #: package name (share directory lookup).
 PACKAGE = 'knee_orthosis_ctrl'
-#: modes of the controller; the same names as the model node's ``mode`` parameter.
-MODES = ('healthy', 'orthosis')
+#: modes of the controller: the model's (``knee_model.plant.MODES``); in ``orthosis`` and
+#: ``assist`` it commands the ball screw.
+MODES = PLANT_MODES
 #: sides of the recording the controller follows.
 SIDES = ('left', 'right')
 #: QP solvers (casadi ``conic`` plugins) the MPC accepts.
@@ -118,8 +120,8 @@ class ControllerParams:
 
 
 PARAMETER_SPECS: dict[str, ParamSpec] = {
-    'mode': ParamSpec('healthy: command the quadriceps length; orthosis: command the ball-screw '
-                      'length', choices=MODES),
+    'mode': ParamSpec('healthy: command the quadriceps length; orthosis (the passive knee) and assist '
+                      "(the patient's weak muscles act too): command the ball-screw length", choices=MODES),
     'side': ParamSpec('which knee of the recording to follow', choices=SIDES),
     'rate_hz': ParamSpec('controller rate (Hz); also the MPC discretisation step', 10.0, 1000.0),
     'horizon_steps': ParamSpec('MPC prediction horizon (steps of 1/rate_hz)', 2, 200),
@@ -265,7 +267,7 @@ def params_from_mapping(values: Mapping[str, Any], source: str = '<mapping>') ->
     if missing:
         raise ValueError(f'{source}: missing controller parameter {missing[0]!r}')
     coerced = {n: _coerce(n, values[n], source) for n in names}
-    for mode in MODES:
+    for mode in ('healthy', 'orthosis'):             # assist has the orthosis's range of motion
         lo, hi = coerced[f'{mode}_rom_min_rad'], coerced[f'{mode}_rom_max_rad']
         if not lo < hi:
             raise ValueError(f'{source}: {mode}_rom_min_rad ({lo}) must be below '

@@ -144,7 +144,7 @@ class RecordedReference:
 
     @classmethod
     def from_knee_angles(cls, angles: Any, side: str, rom: RomLimits, kinetics: Any | None = None,
-                         stance: bool = False) -> 'RecordedReference':
+                         stance: bool = False, intent: bool = False) -> 'RecordedReference':
         """From ``knee_mocap.angles.KneeAngles`` for ``side`` ('left'/'right').
 
         By default the reference carries the femur's turning only
@@ -159,6 +159,10 @@ class RecordedReference:
         :attr:`thigh_only` False) whose knee has no foot of its own
         (``knee_model.dynamics.without_foot``).
 
+        ``intent=True`` (assist mode): the reference also carries the patient's intended knee
+        angle, the recorded one (``knee_model.inputs.INTENT_SIGNALS``), which the patient's own
+        muscles follow in the plant and the preview.
+
         ``angles`` and ``kinetics`` are duck-typed (``Any``): this package does not depend on
         knee_mocap.
         """
@@ -170,7 +174,9 @@ class RecordedReference:
             raise ValueError("reference: kinetics given without stance=True (the foot's load "
                              'would reach neither the preview nor the plant)')
         rec = inputs.recorded(angles, side, kinetics if stance else None, hip_motion=stance)
-        carried = inputs.NAMES if stance else inputs.THIGH_SIGNALS
+        carried = ([n for n in inputs.NAMES if n not in inputs.INTENT_SIGNALS] if stance
+                   else list(inputs.THIGH_SIGNALS))
+        carried += list(inputs.INTENT_SIGNALS) if intent else []
         signals = {n: rec[n] for n in carried}
         hip_velocity = getattr(angles, 'hip_sagittal_m_s', {}).get(side) if stance else None
         if hip_velocity is not None:
@@ -210,10 +216,17 @@ class RecordedReference:
     @property
     def thigh_only(self) -> bool:
         """True when the reference carries the femur's turning alone
-        (``knee_model.inputs.THIGH_SIGNALS``): the closed loop then feeds its plant through the
+        (``knee_model.inputs.THIGH_SIGNALS``, and in assist mode the intended knee angle the
+        same JointState gives): the closed loop then feeds its plant through the
         thigh stream (``knee_model.plant.ThighInput``, as the graph's model node does); otherwise
         it gives the plant every signal of the reference's frames."""
-        return set(self.carried) <= set(inputs.THIGH_SIGNALS)
+        return set(self.carried) <= set(inputs.THIGH_SIGNALS) | set(inputs.INTENT_SIGNALS)
+
+    @property
+    def carries_intent(self) -> bool:
+        """True when the reference carries the patient's intended knee angle (assist mode): the
+        closed loop gives the plant the frame's recorded angle as ``intended_knee_flexion_rad``."""
+        return set(inputs.INTENT_SIGNALS) <= set(self.carried)
 
     def frame(self, i: int) -> dict[str, float]:
         """The exogenous inputs of sample ``i`` by name (as the mocap node publishes a frame)."""
@@ -247,8 +260,10 @@ class RecordedReference:
 class LiveReference:
     """Hold-last reference from streamed samples (see the module docstring)."""
 
-    def __init__(self, rom: RomLimits) -> None:
+    def __init__(self, rom: RomLimits, intent: bool = False) -> None:
         self.rom = rom
+        #: assist mode: the sample's (unclipped) knee angle is the patient's intended one
+        self.intent = bool(intent)
         self.last_stamp_s: float | None = None
         self._q = math.nan
         self._w = inputs.zeros()
@@ -283,9 +298,11 @@ class LiveReference:
                             / np.float64(stamp_s - self.last_stamp_s))
             acc = min(max(acc, -MAX_LIVE_THIGH_ACC_RAD_S2), MAX_LIVE_THIGH_ACC_RAD_S2)
         self._q = float(self.rom.clamp(float(flexion_rad)))
-        self._w = inputs.vector({'thigh_angle_rad': float(thigh_angle_rad),
-                                 'thigh_rate_rad_s': float(thigh_rate_rad_s), 'thigh_acc_rad_s2': acc},
-                                'live reference')
+        signals = {'thigh_angle_rad': float(thigh_angle_rad), 'thigh_rate_rad_s': float(thigh_rate_rad_s),
+                   'thigh_acc_rad_s2': acc}
+        if self.intent:   # the angle held, as the reference is (its rate 0 over the horizon)
+            signals['intended_knee_flexion_rad'] = float(flexion_rad)
+        self._w = inputs.vector(signals, 'live reference')
         self.last_stamp_s = stamp_s
         self.accepted += 1
         return True

@@ -30,7 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``knee simulate``."""
     parser.add_argument('--mode', choices=MODES, default='healthy',
                         help='healthy: MPC commands the quadriceps length; orthosis: the passive '
-                             'knee moved by the orthosis, MPC commands the ball-screw length')
+                             'knee moved by the orthosis, MPC commands the ball-screw length; '
+                             "assist: the patient's own muscles (quadriceps_strength of the "
+                             'model_node parameters) follow the recorded movement and the MPC '
+                             'commands the ball screw to supply the rest')
     parser.add_argument('--input', type=Path, default=None,
                         help='mocap recording (C3D, CSV, TRC, ...); default: the bundled '
                              'vicon-pig-walk PiG_Motion3_FF.c3d')

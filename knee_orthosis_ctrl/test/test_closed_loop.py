@@ -148,7 +148,9 @@ def test_the_plant_is_given_what_the_preview_holds() -> None:
         assert np.array_equal(default.plant.w, default.thigh.w)
     stance = build_loop('healthy', BUNDLED, compile=False, t_end_s=1.5, stance=True).loop
     ref = stance.reference
-    assert not ref.thigh_only and ref.carried == inputs.NAMES
+    # every signal but the patient's intent (assist mode only)
+    stance_signals = tuple(n for n in inputs.NAMES if n not in inputs.INTENT_SIGNALS)
+    assert not ref.thigh_only and ref.carried == stance_signals and not ref.carries_intent
     # the recording's hip accelerates and its left foot stands on plates from 0.61 s
     assert np.abs(ref.w[:, inputs.INDEX['hip_acc_y_m_s2']]).max() > 1.0
     assert ref.w[:, inputs.INDEX['ankle_force_proximal_n']].max() > 500.0
@@ -183,7 +185,7 @@ def test_orthosis_mode_carries_the_stance_inputs(tmp_path: Path, orthosis) -> No
     assert s['commands_out_of_limits'] == 0 and s['solver_failures'] == 0
     assert s['knee_rmse_deg'] < 5.0
     assert s['contact_force_peak_n'] > 5.0 * s0['contact_force_peak_n']
-    assert s['exogenous_inputs']['signals'] == list(inputs.NAMES)
+    assert s['exogenous_inputs']['signals'] == [n for n in inputs.NAMES if n not in inputs.INTENT_SIGNALS]
     assert 'exogenous_inputs' not in s0            # the default run's summary is the graph's
 
 

@@ -92,7 +92,30 @@ def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
     assert json.loads((air / 'summary.json').read_text())['knee_moment_rmse_nm_per_kg'] is None
 
 
-def test_a_weak_quadriceps_lets_the_knee_sag_in_loading_response(tmp_path: Path) -> None:
+@pytest.fixture(scope='module')
+def weak_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The weak patient (quadriceps_strength 0.1) on the bundled walk with the ground loads:
+    alone (healthy mode: the controller commands the muscle) and in assist mode (the muscle
+    follows the recorded angle by itself, the orthosis's controller supplies the rest)."""
+    base = tmp_path_factory.mktemp('weak')
+    params = base / 'weak.yaml'
+    params.write_text('model_node:\n  ros__parameters:\n    quadriceps_strength: 0.1\n')
+    runs = {}
+    for mode in ('healthy', 'assist'):
+        runs[mode] = base / mode
+        assert main(['simulate', '--mode', mode, '--stance', '--params', str(params), '--out',
+                     str(runs[mode]), '--no-compile']) == 0
+    return runs
+
+
+def _series(run: Path) -> tuple[dict, object]:
+    import numpy as np
+    summary = json.loads((run / 'summary.json').read_text())
+    return summary, np.genfromtxt(run / 'timeseries.csv', delimiter=',', names=True, dtype=None,
+                                  encoding=None)
+
+
+def test_a_weak_quadriceps_lets_the_knee_sag_in_loading_response(weak_runs) -> None:
     """``quadriceps_strength`` (the patient): the quadriceps gives at most that fraction of its
     healthy maximum (6000 N for the reference subject).  Walking asks about 830 N (0.14 of it)
     of the reference subject's quadriceps in loading response, so at 0.1 (600 N) the muscle
@@ -100,15 +123,8 @@ def test_a_weak_quadriceps_lets_the_knee_sag_in_loading_response(tmp_path: Path)
     most 24.7 and 7.1 deg more flexion than recorded, at 22 and 18 % of the cycles), while the rest,
     which asks less, is tracked as before (within 0.5 deg)."""
     import numpy as np
-    params = tmp_path / 'weak.yaml'
-    params.write_text('model_node:\n  ros__parameters:\n    quadriceps_strength: 0.1\n')
-    out = tmp_path / 'weak'
-    assert main(['simulate', '--stance', '--params', str(params), '--out', str(out),
-                 '--no-compile']) == 0
-    summary = json.loads((out / 'summary.json').read_text())
+    summary, data = _series(weak_runs['healthy'])
     assert summary['quadriceps_strength'] == 0.1 and summary['commands_out_of_limits'] == 0
-    data = np.genfromtxt(out / 'timeseries.csv', delimiter=',', names=True, dtype=None,
-                         encoding=None)
     t, err, quad = data['time_s'], data['knee_error_deg'], data['quadriceps_tension_n']
     assert quad.max() <= 600.0 + 5.0          # the limit, within the force smoothing (5 N)
     for a, b in summary['cycle_windows_s']:
@@ -117,3 +133,37 @@ def test_a_weak_quadriceps_lets_the_knee_sag_in_loading_response(tmp_path: Path)
         assert err[early].max() >= 3.0, err[early].max()          # sags into flexion
         assert quad[early].max() >= 590.0                          # at its limit
         assert np.abs(err[late]).max() <= 0.5
+
+
+def test_the_orthosis_carries_what_the_weak_quadriceps_cannot(weak_runs) -> None:
+    """Assist mode (issue 9 section 2): the same weak patient in the orthosis.  The patient's
+    muscle still gives no more than its 600 N, reaching it in loading response by itself
+    (nobody commands it), and the orthosis's controller, which knows the patient's strength,
+    supplies the rest: the sag in loading response (0-30 % of the cycles) shrinks to at most
+    half of the weak knee's alone (measured 24.7 -> 1.1 deg and 7.1 -> 0.4 deg, RMSE 5.07 ->
+    1.08 deg), the ACL and the tibiofemoral contact come down from the collapsing knee's (2.4 kN,
+    7.3 BW) to 0.62 kN and 1.7 BW (the orthosis carries part of the knee's moment), with no
+    command out of the drive's limits."""
+    import numpy as np
+    alone, d_alone = _series(weak_runs['healthy'])
+    helped, d_help = _series(weak_runs['assist'])
+    assert helped['mode'] == 'assist' and helped['quadriceps_strength'] == 0.1
+    assert helped['commands_out_of_limits'] == 0 and helped['solver_failures'] == 0
+    assert d_help['quadriceps_tension_n'].max() <= 600.0 + 5.0
+    assert d_help['quadriceps_tension_n'].max() >= 590.0                  # the patient's muscle works
+    t = d_help['time_s']
+    for a, b in helped['cycle_windows_s']:
+        early = (t >= a) & (t < a + 0.3 * (b - a))
+        sag_alone = d_alone['knee_error_deg'][(d_alone['time_s'] >= a) & (d_alone['time_s'] < a + 0.3 * (b - a))]
+        assert d_help['knee_error_deg'][early].max() <= 0.5 * sag_alone.max()
+    assert helped['knee_rmse_deg'] < 0.75 * alone['knee_rmse_deg']
+    assert helped['acl_tension_peak_n'] < 0.5 * alone['acl_tension_peak_n']
+    assert 1.0 <= helped['contact_force_peak_bw'] <= 3.5 < alone['contact_force_peak_bw']
+    # the orthosis works for it: its motor against the drive's ratings, in the summary
+    assert helped['drive']['ratios']['peak_torque'] <= 1.0 and helped['motor_torque_rms_nm'] > 0.1
+    assert np.isfinite(d_help['screw_force_n']).all()
+    # knee report reads the assist run: its drive section names the binding limit
+    assert main(['report', str(weak_runs['assist']), '--no-animation']) == 0
+    text = (weak_runs['assist'] / 'report' / 'report.md').read_text()
+    assert '## The drive' in text and 'assist mode' in text
+    assert ('continuous torque' in text) == ('continuous_torque' in helped['drive']['binding'])
