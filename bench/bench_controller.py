@@ -15,8 +15,11 @@ NLP's functions on casadi's virtual machine, and with ``--jit`` also compiled to
 p99, max and failures of each, the ratio to RTI at the same steps, the first-move agreement, and
 the machine (CPU, cores, load) - timings on a shared machine are only comparable within one run.
 
-    .venv/bin/python bench/bench_controller.py [--mode orthosis|healthy] [--steps N]
-        [--peer-steps 20] [--jit]
+    .venv/bin/python bench/bench_controller.py [--mode orthosis|healthy|assist] [--steps N]
+        [--peer-steps 20] [--jit] [--no-stance]
+
+By default with the ground loads in the plant and the MPC's preview (``knee simulate --stance``);
+``--no-stance`` for the leg in the air.
 """
 from __future__ import annotations
 
@@ -51,7 +54,10 @@ def main() -> int:
     from knee_orthosis_ctrl.simulate_cli import _default_input
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--mode', choices=('orthosis', 'healthy'), default='orthosis')
+    ap.add_argument('--mode', choices=('orthosis', 'healthy', 'assist'), default='orthosis')
+    ap.add_argument('--no-stance', action='store_true',
+                    help='without the ground loads (the leg in the air); by default the plant and '
+                         "the MPC's preview carry the foot's load and the hip's motion (--stance)")
     ap.add_argument('--steps', type=int, default=0, help='limit the steps (0: the whole file)')
     ap.add_argument('--params', default=None, help='controller parameters YAML (overrides)')
     ap.add_argument('--peer-steps', type=int, default=20,
@@ -64,10 +70,12 @@ def main() -> int:
     print('machine:', machine())
     t_build = time.perf_counter()
     # the closed loop of `knee simulate` (recording, plant, controller, the one loop engine)
-    setup = build_loop(args.mode, _default_input(), 'left', params_path=args.params)
+    setup = build_loop(args.mode, _default_input(), 'left', params_path=args.params,
+                       stance=not args.no_stance)
     params, loop = setup.params, setup.loop
     ref, ctrl, model = loop.reference, loop.controller, loop.controller.model
-    print(f'problem: {args.mode} mode, rate {params.rate_hz:g} Hz, horizon {params.horizon_steps} '
+    print(f'problem: {args.mode} mode{"" if args.no_stance else " with the ground loads (--stance)"}, '
+          f'rate {params.rate_hz:g} Hz, horizon {params.horizon_steps} '
           f'steps, linearisation every {params.linearisation_stride} nodes, QP {params.qp_solver}')
     print(f'closed loop built (recording, plant, RTI controller; incl. C compilation or cache '
           f'load) in '

@@ -1,11 +1,14 @@
 """Knee model benchmark: step cost, real-time factors of 10 s of gait, kinematic evaluations/s.
 
-    .venv/bin/python bench/bench_model.py [--seconds 10] [--no-compile]
+    .venv/bin/python bench/bench_model.py [--seconds 10] [--no-compile] [--no-stance]
 
 Input: the bundled walking recording (knee_mocap vicon-pig-walk, right side, 100 Hz), looped to
 ``--seconds``: the femur moves with the recorded thigh inclination (rate and acceleration from
-knee_mocap), and the quadriceps set-point is the quadriceps length of the recorded knee angle
-(feed-forward; the servo and the hamstrings make the knee follow it).
+knee_mocap) and, by default, the ground loads are in the plant as in ``--stance`` runs (the hip
+centre's acceleration and the foot's load at the ankle from the force plates, the knee without
+its foot; ``--no-stance``: the leg in the air), and the quadriceps set-point is the quadriceps
+length of the recorded knee angle (feed-forward; the servo and the hamstrings make the knee
+follow it).
 
 Paths measured (all in this process, same machine, same inputs):
 
@@ -38,7 +41,9 @@ from knee_mocap.recording import load_recording
 from knee_model import inputs
 from knee_model.compiled import FAST_FLAGS, compile_function, find_compiler
 from machine import describe
-from knee_model.dynamics import KneeDynamics, lagrange_terms, rk4_function
+from knee_mocap.kinetics import compute_kinetics
+from knee_model.dynamics import KneeDynamics, lagrange_terms, rk4_function, without_foot
+from knee_model.params import load_knee_params
 from knee_model.plant import Plant
 
 
@@ -46,20 +51,24 @@ def machine() -> str:
     return describe({'compiler': str(find_compiler())})
 
 
-def gait_inputs(model: KneeDynamics, seconds: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t, U (1 x n), W (3 x n)) at ``rate_hz`` from the bundled recording, looped."""
+def gait_inputs(model: KneeDynamics, seconds: float, rate_hz: float,
+                stance: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, U (1 x n), W (NW x n), q_ref) at ``rate_hz`` from the bundled recording, looped:
+    with ``stance`` every exogenous input of ``knee_model.inputs.recorded`` (the thigh, the hip's
+    acceleration, the foot's load at the ankle from the force plates), else the thigh alone."""
     rec = load_recording(bundled_recording())
     ka = compute_knee_angles(rec)
     side = 'right'
+    kinetics = compute_kinetics(rec) if stance else None
+    signals = inputs.recorded(ka, side, kinetics, hip_motion=stance)
     t_rec = ka.time_s - ka.time_s[0]
     period = t_rec[-1] + 1.0 / ka.rate_hz
     t = np.arange(int(round(seconds * rate_hz))) / rate_hz
     tm = np.mod(t, period)
     q_ref = np.interp(tm, t_rec, ka.flexion_rad[side])
     lq = model.linkage.sweep(np.clip(q_ref, model.q_min_rad, model.q_max_rad))['quadriceps_length_m']
-    w = inputs.matrix({'thigh_angle_rad': np.interp(tm, t_rec, ka.thigh_inclination_rad[side]),
-                       'thigh_rate_rad_s': np.interp(tm, t_rec, ka.thigh_rate_rad_s[side]),
-                       'thigh_acc_rad_s2': np.interp(tm, t_rec, ka.thigh_acc_rad_s2[side])}).T
+    names = [n for n in inputs.NAMES if n not in inputs.INTENT_SIGNALS] if stance else inputs.THIGH_SIGNALS
+    w = inputs.matrix({n: np.interp(tm, t_rec, np.nan_to_num(signals[n])) for n in names}).T
     return t, lq.reshape(1, -1), w, q_ref
 
 
@@ -71,7 +80,8 @@ def ad_lagrangian_model(model: KneeDynamics) -> Any:
     pose = model.linkage.pose_sx(q)
     mass, q_frame, _, _ = lagrange_terms(model.bodies_sx(q, pose), ca.vertcat(q), ca.vertcat(qd), w,
                                          ca.DM(model.hip_position_m), model.gravity_m_s2)
-    qdd = (q_frame + model.passive_moment_sx(q, qd) + model.muscle_forces_sx(q, qd, u[0], pose)['moment_nm']) / mass
+    qdd = (q_frame + model.ankle_force_sx(q, pose, w) + model.passive_moment_sx(q, qd)
+           + model.muscle_forces_sx(q, qd, u[0], pose)['moment_nm']) / mass
     f = ca.Function('f', [x, u, w], [ca.cse(ca.vertcat(qd, qdd))], ['x', 'u', 'w'], ['xdot'])
     rk4 = rk4_function(f, 2, 1, inputs.NW)
 
@@ -102,15 +112,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=10.0, help='simulated gait duration, s')
     ap.add_argument('--no-compile', action='store_true', help='skip the compiled C paths')
+    ap.add_argument('--no-stance', action='store_true',
+                    help='the thigh alone (the leg in the air), without the ground loads')
     args = ap.parse_args()
     sim_s = args.seconds
+    stance = not args.no_stance
     print(f'machine: {machine()}')
+    print('inputs: ' + ('the thigh, the hip acceleration and the foot\'s load at the ankle (force plates; '
+                        'the knee without its foot)' if stance else 'the thigh alone (leg in the air)'))
     t_build = time.perf_counter()
-    model = KneeDynamics()
+    model = KneeDynamics(without_foot(load_knee_params()) if stance else None)
     print(f'model build: {time.perf_counter() - t_build:.2f} s; f has {model.f.n_instructions()} instructions, '
           f'RK4 step {model.rk4.n_instructions()}, RKN4 step {model.rkn4.n_instructions()}')
     dt = 1e-3
-    t, U, W, q_ref = gait_inputs(model, sim_s, 1000.0)
+    t, U, W, q_ref = gait_inputs(model, sim_s, 1000.0, stance)
     n = t.size
     x0 = model.initial_state(float(q_ref[0]))
 
@@ -161,7 +176,7 @@ def main() -> int:
     if not args.no_compile:
         batch.insert(0, (1000.0, 'rk4', ad_lagrangian_model(model)))
     for rate, method, mdl in batch:
-        tt, UU, WW, _ = gait_inputs(model, sim_s, rate)
+        tt, UU, WW, _ = gait_inputs(model, sim_s, rate, stance)
         h = 1.0 / rate
         fn = mdl.trajectory_function(tt.size, method=method)
         what = f'{method.upper()}, AD-Lagrangian f' if mdl is not model else method.upper()
