@@ -253,14 +253,16 @@ class RunAnalysis:
     def loading_response_sag(self) -> tuple[float, float] | None:
         """The largest excess flexion of the mean simulated knee over the mean measured one in
         loading response (:data:`LOADING_RESPONSE_PCT`): ``(degrees, percent of the cycle)``;
-        ``None`` without both curves."""
+        ``None`` without both curves or where they are undefined there."""
         sim, meas = self.normalised.get(SIMULATED_KNEE.column), self.normalised.get(self.measured_column)
         if sim is None or meas is None:
             return None
         lo, hi = LOADING_RESPONSE_PCT
         inside = (sim.percent >= lo) & (sim.percent <= hi)
         excess = (sim.mean - meas.mean)[inside]
-        i = int(np.argmax(excess))
+        if not np.isfinite(excess).any():
+            return None
+        i = int(np.nanargmax(excess))
         return float(excess[i]), float(sim.percent[inside][i])
 
     @property

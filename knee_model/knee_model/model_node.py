@@ -5,10 +5,12 @@ Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
 * subscribes ``/mocap/vicon/joint_states`` (``<side>_thigh_inclination`` -> the femur-motion
   signals of :mod:`knee_model.inputs` through :class:`knee_model.plant.ThighInput` and
   ``Plant.set_inputs``; without it the femur stays vertical and fixed), and the command:
-  ``/knee/quadriceps_length_cmd`` (healthy) or ``/orthosis/screw_length_cmd`` (orthosis),
-  std_msgs/Float64, metres;
+  ``/knee/quadriceps_length_cmd`` (healthy) or ``/orthosis/screw_length_cmd`` (orthosis,
+  assist), std_msgs/Float64, metres; in assist mode also the frame's ``<side>_knee_flexion``
+  row (position and velocity): the knee angle the patient's own muscles follow;
 * integrates at ``integration_rate_hz`` (RK4; the steps of one publish period in one compiled
-  call) and publishes ``/knee/joint_states`` (and ``/orthosis/joint_states`` in orthosis mode) at
+  call) and publishes ``/knee/joint_states`` (and ``/orthosis/joint_states`` in orthosis and
+  assist mode) at
   ``publish_rate_hz``, stamped with the plant's time: each timer callback integrates whole publish
   periods up to the node clock (``use_sim_time`` works; the plant never lags the clock);
 * ``lockstep: true`` (the fast replay of ``knee launch``, docs/graph.md): no timer.  The first
@@ -269,16 +271,19 @@ def make_node_class() -> type:
             else:
                 ok = self.inputs.update(t_ns * 1e-9, angle, rate)
             if ok:
-                values = self.inputs.values
-                if self.mode == 'assist':
-                    # the patient intends the frame's knee angle and rate (the last finite pair
-                    # kept where a frame has none)
-                    if knee is not None and all(math.isfinite(v) for v in knee):
-                        self._intended = knee
-                    values = dict(values, intended_knee_flexion_rad=self._intended[0],
-                                  intended_knee_flexion_rate_rad_s=self._intended[1])
-                self.plant.set_inputs(values)
+                if knee is not None and all(math.isfinite(v) for v in knee):
+                    self._intended = knee        # the last finite pair kept where a frame has none
+                self._set_plant_inputs()
             return ok
+
+        def _set_plant_inputs(self) -> None:
+            """The plant's exogenous inputs from the stream's latest values; in assist mode with
+            the knee angle and rate the patient intends (the latest frame's)."""
+            values = self.inputs.values
+            if self.mode == 'assist':
+                values = dict(values, intended_knee_flexion_rad=self._intended[0],
+                              intended_knee_flexion_rate_rad_s=self._intended[1])
+            self.plant.set_inputs(values)
 
         def _lockstep_first_frame(self, msg: JointState, t_ns: int) -> None:
             try:
@@ -339,7 +344,7 @@ def make_node_class() -> type:
             self.ankle_wrenches += 1
             if not self.lockstep and isinstance(self.inputs, StanceInput) and \
                     self.inputs.set_ankle(t_ns * 1e-9, ankle):
-                self.plant.set_inputs(self.inputs.values)      # after its frame's joint states
+                self._set_plant_inputs()                        # after its frame's joint states
                 return
             self._wrenches[t_ns] = ankle
             if len(self._wrenches) > 1000:                      # frames that never come

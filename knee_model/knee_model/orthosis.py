@@ -1024,10 +1024,19 @@ class OrthosisDynamics:
         """State (at rest) and screw set-point holding the knee at q statically under gravity and
         femur pose w (its pose: rates and accelerations are ignored, :func:`knee_model.inputs.
         at_rest`): solves qdd = thetadd = ddd = 0 for (theta, d, u) by Newton's method, with
-        continuation in q from extension if the direct solve fails."""
+        continuation in q from extension if the direct solve fails.  A knee with muscles of its
+        own (``knee_model.dynamics.AssistedKnee``) holds the pose it is in: the patient intends
+        q (``intended_knee_flexion_rad`` = q, its rate 0), whatever ``w`` says."""
         if not math.isfinite(q_rad):
             raise ValueError(f'OrthosisDynamics: knee flexion {q_rad!r} is not finite')
-        ww = inputs.at_rest(w)
+        w_rest = inputs.at_rest(w)
+        holds_itself = bool(getattr(self.knee, 'actuated', False))
+
+        def inputs_at(q: float) -> np.ndarray:
+            ww_q = w_rest.copy()
+            if holds_itself:
+                ww_q[inputs.INDEX['intended_knee_flexion_rad']] = q
+            return ww_q
         if self._static_solver is None:
             unk, qs, ws = ca.SX.sym('unk', 3), ca.SX.sym('q'), inputs.symbol()
             xs = ca.vertcat(qs, 0.0, unk[0], 0.0, unk[1], 0.0)
@@ -1038,6 +1047,7 @@ class OrthosisDynamics:
         solver = self._static_solver
 
         def solve(q: float, guess: list[float]) -> np.ndarray | None:
+            ww = inputs_at(q)
             sol = np.array(solver(guess, np.r_[q, ww])).ravel()
             if not np.all(np.isfinite(sol)) or not self.u_min - 0.01 <= sol[2] <= self.u_max + 0.01:
                 return None

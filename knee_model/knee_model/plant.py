@@ -298,7 +298,7 @@ class CommandCheck:
 
 
 class Plant:
-    """Knee model (healthy) or knee + orthosis (orthosis mode) integrated at ``integration_rate_hz``
+    """Knee model (healthy) or knee + orthosis (orthosis, assist) integrated at ``integration_rate_hz``
     and read out at ``publish_rate_hz`` (one :meth:`advance` per publish period).
 
     The exogenous inputs (:mod:`knee_model.inputs`) are held in :attr:`w`, set by name through

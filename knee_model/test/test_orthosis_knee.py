@@ -216,6 +216,14 @@ def test_assisted_knee_adds_the_patients_own_muscles_to_the_orthosis(model):
             assert f_q > 100.0 and f_h < 1.0
         if intended_deg > 40.0:
             assert f_h > 100.0 and f_q < 1.0
+    # held statically, the patient holds the pose the knee is in (intends q): the muscles are
+    # idle and the orthosis holds the knee as it holds the passive one, within 0.1 mm of screw
+    for q_deg in (15.0, 60.0):
+        xa, ua = assist.static_equilibrium(q_deg * DEG)
+        xp, up = passive.static_equilibrium(q_deg * DEG)
+        assert ua == pytest.approx(up, abs=1e-4) and np.allclose(xa, xp, atol=2e-3)
+        held = assist.outputs(xa, ua, _thigh_and_intent(0.0, q_deg * DEG))
+        assert held['quadriceps_tension_n'] < 20.0 and held['hamstring_tension_n'] < 20.0
     limp = weak.replace(quadriceps_strength=0.0, hamstring_max_force_n=0.0)
     w = _thigh_and_intent(0.2, 10 * DEG)
     lame = OrthosisDynamics(limp, load_orthosis_params(), knee=AssistedKnee(limp))

@@ -208,9 +208,12 @@ class Controller:
 
     # -- inputs ---------------------------------------------------------------------------------
     def offer_reference(self, stamp_s: float, flexion_rad: float, thigh_angle_rad: float = 0.0,
-                        thigh_rate_rad_s: float = 0.0, now_s: float | None = None) -> bool:
-        """A live reference sample (the mocap message); False if rejected (NaN, reordered)."""
-        ok = self.live.update(stamp_s, flexion_rad, thigh_angle_rad, thigh_rate_rad_s)
+                        thigh_rate_rad_s: float = 0.0, now_s: float | None = None,
+                        flexion_rate_rad_s: float = 0.0) -> bool:
+        """A live reference sample (the mocap message; ``flexion_rate_rad_s``: its knee row's
+        velocity, the intended rate in assist mode); False if rejected (NaN, reordered)."""
+        ok = self.live.update(stamp_s, flexion_rad, thigh_angle_rad, thigh_rate_rad_s,
+                              flexion_rate_rad_s)
         if ok:
             self.supervisor.note_input(stamp_s if now_s is None else now_s)
         return ok

@@ -4,7 +4,8 @@ Subscribes (docs/contract.md):
 
 * ``/mocap/vicon/joint_states`` (sensor_msgs/JointState): the reference, ``<side>_knee_flexion``
   and ``<side>_thigh_inclination`` (position, velocity) - held over the horizon (live stream),
-* ``/knee/joint_states`` and, in orthosis mode, ``/orthosis/joint_states``: the state feedback.
+* ``/knee/joint_states`` and, in orthosis and assist mode, ``/orthosis/joint_states``: the
+  state feedback.
 
 Publishes ``/knee/quadriceps_length_cmd`` (healthy) or ``/orthosis/screw_length_cmd`` (orthosis)
 (std_msgs/Float64, m) and ``/knee/reference`` (sensor_msgs/JointState ``knee_flexion``: the ROM-
@@ -278,7 +279,9 @@ class ControllerNode(Node):
             with self._lock:
                 if self.controller is None:
                     return None
-                if not self.controller.offer_reference(stamp, q, th, thd, now_s=self._now()):
+                qd = rows[key][1]
+                if not self.controller.offer_reference(stamp, q, th, thd, now_s=self._now(),
+                                                       flexion_rate_rad_s=qd):
                     return self._reject(f"{MOCAP_TOPIC}: '{key}' not finite")
         except (ValueError, TypeError, IndexError) as exc:
             self._reject(f'{MOCAP_TOPIC}: {exc}')

@@ -277,8 +277,10 @@ class LiveReference:
         return self.last_stamp_s is not None
 
     def update(self, stamp_s: float, flexion_rad: float, thigh_angle_rad: float = 0.0,
-               thigh_rate_rad_s: float = 0.0) -> bool:
-        """Offer a sample; returns False (and counts why) when it is rejected."""
+               thigh_rate_rad_s: float = 0.0, flexion_rate_rad_s: float = 0.0) -> bool:
+        """Offer a sample; returns False (and counts why) when it is rejected.  In assist mode
+        the sample's knee angle and rate (``flexion_rate_rad_s``, 0 where not finite) are the
+        patient's intended ones, as the plant is given them."""
         values = (stamp_s, flexion_rad, thigh_angle_rad, thigh_rate_rad_s)
         try:
             finite = all(math.isfinite(float(v)) for v in values)
@@ -300,8 +302,10 @@ class LiveReference:
         self._q = float(self.rom.clamp(float(flexion_rad)))
         signals = {'thigh_angle_rad': float(thigh_angle_rad), 'thigh_rate_rad_s': float(thigh_rate_rad_s),
                    'thigh_acc_rad_s2': acc}
-        if self.intent:   # the angle held, as the reference is (its rate 0 over the horizon)
+        if self.intent:   # what the plant is given for the frame, held over the horizon
+            rate = float(flexion_rate_rad_s)
             signals['intended_knee_flexion_rad'] = float(flexion_rad)
+            signals['intended_knee_flexion_rate_rad_s'] = rate if math.isfinite(rate) else 0.0
         self._w = inputs.vector(signals, 'live reference')
         self.last_stamp_s = stamp_s
         self.accepted += 1

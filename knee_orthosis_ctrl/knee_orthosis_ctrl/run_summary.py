@@ -22,10 +22,13 @@ Definitions:
   and passive knee moment per kg of the model's subject, extensor positive
   (``-(knee_moment_nm + passive_knee_moment_nm) / body_mass_kg``), against the recording's
   inverse dynamics (``inverse_dynamics_knee_moment_nm_per_kg``) over the full gait cycles where
-  both are defined; ``None`` where a run has no inverse dynamics (no ground loads) or no
-  muscles (orthosis mode).
-* **drive** (orthosis mode): the motor's RMS torque, peak mechanical power (torque x speed) and
-  peak electrical power (terminal voltage x current) over the full gait cycles, and, given the
+  both are defined; ``None`` where a run has no inverse dynamics (no ground loads) or where the
+  muscles and passive tissue are not the knee's whole moment (orthosis and assist mode: the
+  orthosis carries part of it).
+* **drive** (orthosis and assist mode): the motor's RMS torque, peak mechanical power (torque x
+  speed) and peak electrical power (terminal voltage x current) over the full gait cycles (the
+  torque and the current each a period's mean, the speed and the voltage at its end, as the
+  joint states carry them), and, given the
   drive (:class:`knee_model.orthosis.OrthosisDrive`), ``drive``: its ratings, each use over its
   rating (peak torque, RMS over continuous torque, speed over no-load speed, peak power),
   the fraction of the cycles' samples on the torque-speed envelope (within

@@ -151,3 +151,23 @@ def test_a_repeated_recording_previews_the_next_pass() -> None:
     assert across.flexion_rad[-1] == pytest.approx(np.interp(0.15, t, q), abs=1e-9)
     after = ref.window(6.5, 5, 0.01)                        # past the 3 passes: held
     assert np.allclose(after.flexion_rad, q[-1]) and np.allclose(after.flexion_rate_rad_s, 0.0)
+
+
+def test_live_reference_carries_the_patients_intent_in_assist_mode() -> None:
+    """Assist mode, live stream: the sample's unclipped knee angle and its rate are the
+    patient's intended ones over the horizon (what the model node gives the plant for the frame);
+    the tracked reference stays clipped to the range of motion; a NaN rate is taken as 0; other
+    modes carry no intent."""
+    rom = RomLimits(0.0, 1.5)
+    live = LiveReference(rom, intent=True)
+    assert live.update(1.0, -0.05, 0.3, 0.1, flexion_rate_rad_s=2.5)
+    win = live.window(1.0, 4, 0.01)
+    w = inputs.named(win.w.T)
+    assert np.all(win.flexion_rad == 0.0)                          # clipped to the ROM
+    assert np.all(w['intended_knee_flexion_rad'] == -0.05)         # what the patient intends
+    assert np.all(w['intended_knee_flexion_rate_rad_s'] == 2.5)
+    assert live.update(1.01, 0.2, 0.3, 0.1, flexion_rate_rad_s=math.nan)
+    assert np.all(inputs.named(live.window(1.01, 2, 0.01).w.T)['intended_knee_flexion_rate_rad_s'] == 0.0)
+    plain = LiveReference(rom)
+    assert plain.update(1.0, 0.4, 0.3, 0.1, flexion_rate_rad_s=2.5)
+    assert np.all(inputs.named(plain.window(1.0, 2, 0.01).w.T)['intended_knee_flexion_rad'] == 0.0)
