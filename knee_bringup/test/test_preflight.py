@@ -198,11 +198,12 @@ def _start_launch(tmp_path: Path) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
-def _wait_for_imports(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:
-    """Until the command's own imports have begun: the first extension module from the
-    environment's site-packages is mapped (numpy's, imported by knee_bringup's modules).  Before
-    that the interpreter is still initialising (its ``site`` module), where no program can catch
-    a signal: on a loaded machine that takes longer than a tenth of a second."""
+def _wait_for_imports(proc: subprocess.Popen[str], timeout_s: float = 1.0) -> None:
+    """Until the command's own imports have begun (the first extension module from the
+    environment's site-packages is mapped), at most ``timeout_s``: before that the interpreter may
+    still be initialising (its ``site`` module), where no program can catch a signal, which on a
+    loaded machine takes longer than a tenth of a second; the cap keeps the signal inside the
+    start-up (the graph's nodes start seconds later) where the maps do not show it."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         try:
