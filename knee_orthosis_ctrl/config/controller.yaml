@@ -20,8 +20,8 @@ controller_node:
     orthosis_rom_min_rad: 0.0         # clinician's 0-90 deg after ACL reconstruction
     orthosis_rom_max_rad: 1.5708      # 90 deg
     max_strap_force_n: 480.0          # shank axial comfort 702 - 220 N (Yandell 2020)
-    qp_solver: qpoases                # active set, warm-started (daqp, osqp also accepted)
-    qp_max_iter: 1000                 # qpOASES working-set recalculations per QP (nWSR)
+    qp_solver: daqp                   # dual active set (docs/controller.md; qpoases, osqp also accepted)
+    qp_max_iter: 1000                 # iterations per QP (DAQP iter_limit, qpOASES nWSR)
     solve_timeout_s: 0.005
     solution_tolerance: 1.0e-4
     stale_timeout_s: 0.1              # 10 missed Vicon frames

@@ -296,6 +296,9 @@ def compiled(fun: ca.Function) -> ca.Function:
     return result.function
 
 
+#: DAQP's primal feasibility tolerance (its default is 1e-6; see Mpc._solver_options)
+DAQP_PRIMAL_TOLERANCE = 1e-8
+
 #: C compiler optimisation for the MPC functions (-O1: about half the build time of -O2 for the
 #: large linearisation, at a similar speed).
 COMPILE_FLAGS = ('-O1',)
@@ -485,7 +488,11 @@ class Mpc:
                              'eps_rel': 1e-7, 'polish': True},
                     'warm_start_primal': True, 'warm_start_dual': True, 'error_on_fail': False}
         if params.qp_solver == 'daqp':
-            return {'error_on_fail': False}
+            # DAQP's default primal tolerance (1e-6, on its internally normalised rows) let a
+            # motor-torque row through 5e-4 outside its bound on a 3-minute walk, which the
+            # solution check rejects (a failed step): 1e-8 keeps every row within the check
+            return {'daqp': {'primal_tol': DAQP_PRIMAL_TOLERANCE, 'iter_limit': params.qp_max_iter},
+                    'error_on_fail': False}
         return {'printLevel': 'none', 'nWSR': params.qp_max_iter, 'error_on_fail': False,
                 'sparse': False}
 

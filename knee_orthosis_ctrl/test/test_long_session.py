@@ -4,7 +4,8 @@ faults.
 The walks are made here from the bundled recording (``knee_mocap.long_walk``):
 
 * the continuous walk: its first left cycle repeated 167 times, each copy shifted forward by the
-  distance walked, 3 min at 100 Hz, no events in the file (the reader finds 165 full cycles);
+  distance walked, 3 min at 100 Hz, no events in the file (the reader finds 165 full cycles),
+  walked in healthy, orthosis and assist mode (a patient with 0.3 of the healthy quadriceps);
 * the stress walk: the whole recording tiled 62 times end to end (3 min), so the markers, the
   femur motion and the reference jump back at every seam.
 
@@ -44,11 +45,20 @@ def walks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             'stress': tile_recording(BUNDLED, d / 'walk_3min_tiled.c3d', STRESS_WALK_COPIES)}
 
 
-@pytest.fixture(scope='module', params=['healthy', 'orthosis'])
+#: assist mode's patient: the weak quadriceps of issue 9 (0.3 of the healthy force limit)
+ASSIST_QUADRICEPS_STRENGTH = 0.3
+
+
+@pytest.fixture(scope='module', params=['healthy', 'orthosis', 'assist'])
 def long_run(request: pytest.FixtureRequest, walks: dict[str, Path],
              tmp_path_factory: pytest.TempPathFactory):
-    return simulate(request.param, walks['continuous'],
-                    tmp_path_factory.mktemp(request.param) / 'run')
+    base = tmp_path_factory.mktemp(request.param)
+    params = None
+    if request.param == 'assist':
+        params = base / 'weak.yaml'
+        params.write_text('model_node:\n  ros__parameters:\n'
+                          f'    quadriceps_strength: {ASSIST_QUADRICEPS_STRENGTH}\n')
+    return simulate(request.param, walks['continuous'], base / 'run', params_path=params)
 
 
 def test_the_continuous_walk_is_continuous_and_its_cycles_are_found(walks) -> None:
@@ -87,6 +97,8 @@ def test_three_minutes_without_a_failure_and_without_drift(long_run) -> None:
     assert s['drift']['change_deg'] == pytest.approx(last.mean() - first)
     # the same tracking as on the bundled 2.9 s walk (docs/controller.md): 0.1 / 1.3 deg
     limit = 0.3 if s['mode'] == 'healthy' else 2.0
+    if s['mode'] == 'assist':
+        assert s['quadriceps_strength'] == ASSIST_QUADRICEPS_STRENGTH
     assert s['knee_rmse_deg'] <= limit
 
 
@@ -169,7 +181,7 @@ def _force_qp_failure(ctl) -> object:
     normal solver afresh (cold start), which is what is under test."""
     import casadi as ca
     mpc = ctl.mpc
-    opts = mpc._solver_options(mpc.params.replace(qp_max_iter=1))
+    opts = mpc._solver_options(mpc.params.replace(qp_solver='qpoases', qp_max_iter=1))
     bad = ca.conic('forced_fail', 'qpoases', {'h': ca.Sparsity.dense(mpc._nv, mpc._nv),
                                               'a': ca.Sparsity.dense(len(mpc._lo), mpc._nv)},
                    opts)

@@ -106,10 +106,12 @@ def test_rom_limit_clips_what_the_controller_aims_for(knee: KneeDynamics) -> Non
     assert math.degrees(x[0]) == pytest.approx(60.0, abs=0.5)
 
 
-def test_failed_qp_is_reported_not_hidden(knee: KneeDynamics) -> None:
-    """qpOASES with a single working-set recalculation cannot solve the first (cold) QP: the
-    step must come back ok=False with the solver's status, the command unchanged."""
-    params = load_controller_params().replace(qp_max_iter=1)
+@pytest.mark.parametrize('solver', ['daqp', 'qpoases'])
+def test_failed_qp_is_reported_not_hidden(knee: KneeDynamics, solver: str) -> None:
+    """DAQP (the default) or qpOASES allowed a single iteration / working-set recalculation
+    cannot solve the first (cold) QP: the step must come back ok=False with the solver's status,
+    the command unchanged."""
+    params = load_controller_params().replace(qp_max_iter=1, qp_solver=solver)
     mpc = Mpc(knee, params, compile=False)
     x = knee.initial_state(0.2)
     u = float(knee.input_for_static(0.2)[0])
@@ -157,3 +159,40 @@ def test_non_finite_inputs_fail_cleanly(knee: KneeDynamics) -> None:
         mpc.solve(np.zeros(3), win)
     with pytest.raises(ValueError, match='reference window'):
         mpc.solve(np.zeros(2), ref.window(0.0, 3, params.dt_s))
+
+
+def test_daqp_and_qpoases_solve_the_same_qps_to_the_same_move() -> None:
+    """The default QP solver (DAQP, a dual active-set method, cold at each step) and qpOASES
+    (primal active set, hot-started) on the same real-time-iteration QPs: the orthosis closed
+    loop on the bundled walk with the ground loads, each step's QP solved by both from the same
+    linearisation (the same warm-start plan).  The QP is strictly convex, so its minimiser is
+    unique: both must succeed and give the same first move within 1 um (the stroke is 40 mm,
+    the speed limit 2.3 mm per step), also where the speed and range-of-motion limits bind
+    (measured: 1.3e-13 m at most over the 293 steps)."""
+    from knee_orthosis_ctrl.closed_loop import build_loop
+    from knee_orthosis_ctrl.simulate_cli import _default_input
+    setup = build_loop('orthosis', _default_input(), 'left', stance=True)
+    mpc = setup.loop.controller.mpc
+    assert setup.params.qp_solver == 'daqp'
+    twin = Mpc(mpc.problem.model, setup.params.replace(qp_solver='qpoases'), rom=mpc.problem.rom)
+    own_solve = mpc.solve
+    moves: list[tuple[float, float]] = []
+    binding: set[str] = set()
+
+    def both(x, window, w=None, u_prev=None):
+        twin._v, twin._u_last = mpc._v, mpc._u_last
+        if mpc._v is None:
+            twin.reset()
+        other = twin.solve(x, window, w, u_prev)
+        r = own_solve(x, window, w, u_prev)
+        assert r.ok and other.ok, (r.status, other.status)
+        moves.append((r.u, other.u))
+        binding.update(r.binding)
+        return r
+
+    mpc.solve = both
+    setup.loop.run(setup.n_steps)
+    diff = np.abs(np.diff(np.array(moves), axis=1))
+    assert len(moves) == setup.n_steps
+    assert float(diff.max()) <= 1e-6, float(diff.max())
+    assert {'speed', 'rom'} <= binding, binding
