@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--side', choices=('left', 'right'), action='append', default=None,
                         help='leg(s) to evaluate (default: every side with markers)')
     parser.add_argument('--max-cycles', type=int, default=None, help='at most N full cycles per side')
+    parser.add_argument('--no-stance', action='store_true',
+                        help='full mode: without the ground loads (the leg swinging in the air); by '
+                             "default the plant carries the foot's load from the recording's force "
+                             'plates and the hip\'s motion, as knee simulate --stance')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress display (default: one bar of designs done / total and '
                              'time left; a plain line every 10 s when stderr is not a terminal)')
@@ -60,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f'--samples must be >= 0, got {args.samples}')
     subject = load_subject(args.subject)
     space = load_design_space(args.designs)
-    cases = load_gait_cases(args.input, subject, sides=args.side, max_cycles=args.max_cycles)
+    cases = load_gait_cases(args.input, subject, sides=args.side, max_cycles=args.max_cycles,
+                            stance=args.mode == 'full' and not args.no_stance)
     ctx = make_context(subject, cases, args.mode, args.controller)
     outcome = run_study(space, ctx, args.out, workers=args.workers, scheduler=args.scheduler,
                         samples=args.samples, max_evaluations=args.max_evaluations,

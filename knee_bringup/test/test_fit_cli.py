@@ -62,6 +62,8 @@ def test_fit_writes_table_plot_and_report(study):
     report = (out / 'report.md').read_text(encoding='utf-8')
     assert '## Why the winner wins' in report and 'pareto.png' in report
     assert 'knee model: knee_model passive knee' in report or 'hinge knee' in report
+    # full mode carries the ground loads by default, and the report says so
+    assert "- loads: the ground loads of walking: the foot's load on the shank" in report
 
 
 def test_fit_refuses_a_foreign_output_directory_and_bad_input(study, tmp_path):
@@ -83,6 +85,16 @@ def test_fit_refuses_a_foreign_output_directory_and_bad_input(study, tmp_path):
     assert r3.returncode == 2
     assert 'hinge_offset_sideways_m' in r3.stderr and str(d) in r3.stderr
     assert len(r3.stderr.strip().splitlines()) == 1
+    # a walk without force plates: the ground loads cannot be had; one line naming the file and
+    # the way out (--no-stance)
+    from knee_mocap.long_walk import repeat_cycle
+    walk = repeat_cycle(DATA / 'PiG_Motion3_FF.c3d', tmp_path / 'no_plates.c3d', 3)
+    args = [str(a) for a in cmd]
+    args[args.index('--input') + 1] = str(walk)
+    args[args.index('--out') + 1] = str(tmp_path / 'new2')
+    r4 = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert r4.returncode == 2 and len(r4.stderr.strip().splitlines()) == 1, r4.stderr
+    assert str(walk) in r4.stderr and '--no-stance' in r4.stderr
 
 
 def test_mpc_controller_evaluation_respects_the_drive_limits():

@@ -18,7 +18,8 @@ DATA = Path(__file__).resolve().parents[2] / 'knee_mocap' / 'knee_mocap' / 'data
 @pytest.fixture(scope='module')
 def context():
     subj = subject_from_static(load_recording(DATA / 'PiG_Calibration3_FF.c3d'))
-    return EvalContext(subject=subj, cases=tuple(load_gait_cases([DATA / 'PiG_Motion3_FF.c3d'], subj)),
+    return EvalContext(subject=subj, cases=tuple(load_gait_cases([DATA / 'PiG_Motion3_FF.c3d'], subj,
+                                                                stance=False)),
                        mode='kinematic')
 
 

@@ -39,7 +39,7 @@ follow a moving centre exactly."""
 @pytest.fixture(scope='module')
 def context():
     subj = subject_from_static(load_recording(DATA / 'PiG_Calibration3_FF.c3d'))
-    cases = load_gait_cases([DATA / 'PiG_Motion3_FF.c3d'], subj)
+    cases = load_gait_cases([DATA / 'PiG_Motion3_FF.c3d'], subj, stance=False)   # kinematic
     return EvalContext(subject=subj, cases=tuple(cases), mode='kinematic')
 
 

@@ -213,6 +213,27 @@ class RecordedReference:
                                           for n in inputs.ANKLE_SIGNALS))
         return vel, ankle
 
+    def segment(self, start: int, stop: int, rom: RomLimits | None = None) -> 'RecordedReference':
+        """Samples ``start:stop`` as a reference of their own: the same signals, notes and stance
+        data (hip velocity, where the foot's load is known, the inverse-dynamics moment) over
+        those samples, clamped to ``rom`` (default this reference's range of motion).  One gait
+        cycle of a recording for the fitting study's closed loop."""
+        sl = slice(start, stop)
+        t = self.time_s[sl]
+        if t.size < 2:
+            raise ValueError(f'reference: segment {start}:{stop} has {t.size} samples (need 2)')
+        ref = RecordedReference(t, self.raw_flexion_rad[sl], rom or self.rom,
+                                signals={n: self.w[sl, inputs.INDEX[n]] for n in self.carried})
+        ref.notes = self.notes
+
+        def part(values: Any) -> Any:
+            return None if values is None else np.array(values[sl])
+
+        ref.hip_velocity_m_s = part(self.hip_velocity_m_s)
+        ref.load_measured = part(self.load_measured)
+        ref.inverse_dynamics_knee_moment_nm_per_kg = part(self.inverse_dynamics_knee_moment_nm_per_kg)
+        return ref
+
     @property
     def thigh_only(self) -> bool:
         """True when the reference carries the femur's turning alone

@@ -171,3 +171,31 @@ def test_live_reference_carries_the_patients_intent_in_assist_mode() -> None:
     plain = LiveReference(rom)
     assert plain.update(1.0, 0.4, 0.3, 0.1, flexion_rate_rad_s=2.5)
     assert np.all(inputs.named(plain.window(1.0, 2, 0.01).w.T)['intended_knee_flexion_rad'] == 0.0)
+
+
+def test_a_segment_is_the_recording_over_its_samples_with_its_own_range_of_motion() -> None:
+    """``RecordedReference.segment`` (one gait cycle for the fitting study's closed loop): the
+    same signals and stance data over the samples, the range of motion re-applied to the
+    unclipped angle, and a preview that starts at the segment's first sample."""
+    t = np.arange(0.0, 2.0, 0.01)
+    q = np.radians(50.0) * np.sin(2 * np.pi * t) + np.radians(40.0)      # -10 .. 90 deg
+    thigh = 0.3 * np.cos(2 * np.pi * t)
+    load = 700.0 * (np.sin(2 * np.pi * t) > 0)
+    ref = RecordedReference(t, q, RomLimits(-math.pi, math.pi), thigh_angle_rad=thigh,
+                            ankle_force_proximal_n=load)
+    ref.load_measured = t < 1.5
+    ref.hip_velocity_m_s = np.column_stack([np.full_like(t, 1.2), np.zeros_like(t)])
+    seg = ref.segment(50, 150, ROM)
+    assert seg.time_s[0] == t[50] and seg.time_s.size == 100 and seg.t_start == t[50]
+    assert seg.carried == ref.carried == ('thigh_angle_rad', 'ankle_force_proximal_n')
+    np.testing.assert_array_equal(seg.w, ref.w[50:150])
+    np.testing.assert_array_equal(seg.raw_flexion_rad, q[50:150])
+    np.testing.assert_array_equal(seg.flexion_rad, np.clip(q[50:150], 0.0, ROM.max_rad))
+    assert seg.load_measured is not None and seg.hip_velocity_m_s is not None
+    np.testing.assert_array_equal(seg.load_measured, t[50:150] < 1.5)
+    assert seg.hip_velocity_m_s.shape == (100, 2) and not seg.thigh_only
+    assert seg.stance_frame(0)[0] == (1.2, 0.0)
+    win = seg.window(seg.t_start, 5, 0.01)
+    np.testing.assert_allclose(win.flexion_rad, seg.flexion_rad[:6])
+    with pytest.raises(ValueError, match='segment'):
+        ref.segment(10, 11)

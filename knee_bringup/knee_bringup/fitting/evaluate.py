@@ -32,6 +32,7 @@ same subject's healthy-mode run, computed once per subject and recording (:func:
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import math
@@ -50,8 +51,7 @@ from knee_bringup.fitting.subject import Subject
 from knee_mocap.angles import compute_knee_angles
 from knee_mocap.events import detect_events, full_cycles
 from knee_mocap.recording import load_recording
-from knee_model import inputs
-from knee_model.dynamics import KneeDynamics
+from knee_model.dynamics import KneeDynamics, without_foot
 from knee_model.linkage import KneeLinkage
 from knee_model.orthosis import (HingeKnee, KneeTerms, OrthosisDynamics, OrthosisGeometryError,
                                  OrthosisLinkage, OrthosisParamsError, passive_knee_terms)
@@ -73,7 +73,13 @@ HEALTHY_SUBSTEPS = 10
 
 @dataclass(frozen=True)
 class GaitCase:
-    """One side of one gait recording, prepared for evaluation (arrays over frames, SI)."""
+    """One side of one gait recording, prepared for evaluation (arrays over frames, SI).
+
+    ``reference``: the side's ``knee_orthosis_ctrl.reference.RecordedReference`` over the whole
+    recording (unclipped range of motion), built as ``knee simulate`` builds it: the femur's
+    turning and, with ``stance``, the hip's motion and the foot's load on the shank from the
+    recording's force plates (the ground loads of walking); its ``w`` are the models' exogenous
+    inputs over the frames.  ``notes``: what the inputs lack (from the reference)."""
 
     name: str
     path: str
@@ -81,10 +87,15 @@ class GaitCase:
     side: str
     time_s: np.ndarray
     flexion_rad: np.ndarray
-    thigh_rad: np.ndarray
-    thigh_rate_rad_s: np.ndarray
-    thigh_acc_rad_s2: np.ndarray
     cycles: tuple[tuple[float, float], ...]
+    reference: Any
+    stance: bool = False
+    notes: tuple[str, ...] = ()
+
+    def inputs(self, sl: slice) -> np.ndarray:
+        """The exogenous inputs over the frames ``sl``, (frames, NW), columns
+        ``knee_model.inputs.NAMES``."""
+        return np.asarray(self.reference.w[sl], float)
 
     def cycle_slices(self) -> list[slice]:
         """Frame slices of the full cycles (both heel strikes included)."""
@@ -110,41 +121,82 @@ def file_digest(path: str | Path) -> str:
 
 
 def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
-                    sides: Sequence[str] | None = None, max_cycles: int | None = None) -> list[GaitCase]:
+                    sides: Sequence[str] | None = None, max_cycles: int | None = None,
+                    stance: bool = True) -> list[GaitCase]:
     """Read gait recordings, knee angles (the marker set's method: Plug-in Gait with the subject's
     measurements, or the subject file's static trial for cluster sets) and full
-    cycles (events stored in the file, else detected).  Cycles with missing frames are dropped;
-    a side without a full cycle is skipped; no full cycle at all is an error naming the file."""
+    cycles (events stored in the file, else detected).
+
+    ``stance`` (default): the ground loads of walking, from the recording's force plates
+    (``knee_mocap.kinetics.compute_kinetics`` with the subject's measurements: the foot's load on
+    the shank, and the hip's motion), as ``knee simulate --stance``; a recording without force
+    plates is then an error naming the file.  ``stance=False``: the femur's turning alone (the
+    leg swinging in the air).  Cycles with missing frames, or (stance) a frame whose foot load is
+    not known (a foot off the plates), are dropped; a side without a full cycle is skipped; no
+    full cycle at all is an error naming the file."""
+    from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
+
     cases: list[GaitCase] = []
+    dropped: list[str] = []
     for path in paths:
         rec = load_recording(path)
         ang = compute_knee_angles(rec, subject=subject.pig_measurements(),
                                   static=subject.static_trial)
         events = list(rec.events) or detect_events(rec)
         digest = file_digest(path)
+        kinetics = None
+        if stance:
+            from knee_mocap.kinetics import NoForcePlatesError, compute_kinetics
+            try:
+                kinetics = compute_kinetics(rec, subject.pig_measurements())
+            except NoForcePlatesError as exc:
+                raise ValueError(f'{path}: {exc} (or knee fit --no-stance: the leg in the air)'
+                                 ) from exc
         for side in (sides or ang.sides):
             if side not in ang.sides:
                 raise ValueError(f'{path}: no {side} knee angles (markers missing)')
+            name = f'{Path(path).name}:{side}'
+            if kinetics is not None and side not in kinetics.joints.sides:
+                dropped.append(f'{name}: skipped: no kinetics for this side')
+                continue
+            # the whole range of motion: each design clips the reference to its own
+            ref = RecordedReference.from_knee_angles(ang, side, RomLimits(-math.pi, math.pi),
+                                                     kinetics, stance=stance)
+            known = np.ones(len(ang.time_s), bool) if ref.load_measured is None else ref.load_measured
             cyc = []
+            side_notes: list[str] = []
             for t0, t1 in full_cycles(events, side):
                 m = (ang.time_s >= t0 - 1e-9) & (ang.time_s <= t1 + 1e-9)
                 vals = [ang.flexion_rad[side][m], ang.thigh_inclination_rad[side][m],
                         ang.thigh_acc_rad_s2[side][m]]
-                if m.sum() >= 10 and all(np.all(np.isfinite(v)) for v in vals):
-                    cyc.append((float(t0), float(t1)))
+                if m.sum() < 10 or not all(np.all(np.isfinite(v)) for v in vals):
+                    continue
+                if not known[m].all():
+                    side_notes.append(f'{name}: cycle {t0:.2f}-{t1:.2f} s left out: the foot\'s '
+                                      f'load is unknown in {int((~known[m]).sum())} of its frames '
+                                      '(off the force plates)')
+                    continue
+                cyc.append((float(t0), float(t1)))
             if max_cycles is not None:
                 cyc = cyc[:max_cycles]
             if not cyc:
+                dropped.append(f'{name}: skipped: no full cycle with complete markers'
+                               f'{" and known ground loads" if stance else ""}')
+                dropped += side_notes
                 continue
             cases.append(GaitCase(
-                name=f'{Path(path).name}:{side}', path=str(path), digest=digest, side=side,
+                name=name, path=str(path), digest=digest, side=side,
                 time_s=np.asarray(ang.time_s, float), flexion_rad=np.asarray(ang.flexion_rad[side], float),
-                thigh_rad=np.asarray(ang.thigh_inclination_rad[side], float),
-                thigh_rate_rad_s=np.asarray(ang.thigh_rate_rad_s[side], float),
-                thigh_acc_rad_s2=np.asarray(ang.thigh_acc_rad_s2[side], float), cycles=tuple(cyc)))
+                cycles=tuple(cyc), reference=ref, stance=stance,
+                notes=tuple(ref.notes) + tuple(side_notes)))
+    if cases and dropped:
+        # nothing left out silently: the sides skipped go with the first case's notes
+        cases[0] = dataclasses.replace(cases[0], notes=cases[0].notes + tuple(dropped))
     if not cases:
+        why = f' ({"; ".join(dropped)})' if dropped else ''
         raise ValueError(f'{paths[0] if paths else "--input"}: no full gait cycle with complete '
-                         'markers in the input recordings')
+                         f'markers{" and known ground loads" if stance else ""} in the input '
+                         f'recordings{why}')
     return cases
 
 
@@ -167,11 +219,21 @@ def knee_terms(knee_params: KneeParams) -> tuple[KneeTerms, str]:
             'hinge knee about the condyle centre, no ligaments (knee_model.dynamics pending)')
 
 
-@functools.lru_cache(maxsize=8)
-def subject_knee(subject: Subject, side: str) -> tuple[KneeLinkage, KneeTerms, str]:
-    """The subject's knee linkage and passive knee for one side, built once per process (they do
-    not depend on the orthosis design)."""
+def case_knee_params(subject: Subject, side: str, stance: bool) -> KneeParams:
+    """The subject's knee parameters for ``side``; with ``stance`` without the foot
+    (``knee_model.dynamics.without_foot``): the foot's load on the shank then holds the foot's
+    weight and inertia, as in ``knee simulate --stance``."""
     kp = subject.knee_params(side)
+    return without_foot(kp) if stance else kp
+
+
+@functools.lru_cache(maxsize=8)
+def subject_knee(subject: Subject, side: str, stance: bool = False
+                 ) -> tuple[KneeLinkage, KneeTerms, str]:
+    """The subject's knee linkage and passive knee for one side (``stance``: without its foot,
+    :func:`case_knee_params`), built once per process (they do not depend on the orthosis
+    design)."""
+    kp = case_knee_params(subject, side, stance)
     terms, label = knee_terms(kp)
     return KneeLinkage(kp), terms, label
 
@@ -236,12 +298,11 @@ def healthy_run(subject: Subject, case: GaitCase) -> dict[str, float]:
     of :class:`knee_model.dynamics.KneeDynamics`, quadriceps set-point feedforward, see
     :data:`HEALTHY_LEAD_S`): peak ACL and PCL tension, peak |anterior tibial translation| and
     the tracking RMSE of that run."""
-    kd = KneeDynamics(subject.knee_params(case.side))
+    kd = KneeDynamics(case_knee_params(subject, case.side, case.stance))
     acl, pcl, att, err = [], [], [], []
     for sl in case.cycle_slices():
         t, q = case.time_s[sl], case.flexion_rad[sl]
-        w = inputs.matrix({'thigh_angle_rad': case.thigh_rad[sl], 'thigh_rate_rad_s': case.thigh_rate_rad_s[sl],
-                           'thigh_acc_rad_s2': case.thigh_acc_rad_s2[sl]}, f'gait case {case.name}')
+        w = case.inputs(sl)
         q_lead = np.interp(t + HEALTHY_LEAD_S, t, q)
         u = np.array([kd.input_for_static(float(qq), ww)[0] for qq, ww in zip(q_lead, w)])
         x = kd.initial_state(float(q[0]))
@@ -268,6 +329,17 @@ def make_context(subject: Subject, cases: Sequence[GaitCase], mode: str = 'full'
         healthy = tuple((c.name, tuple(sorted(healthy_run(subject, c).items()))) for c in cases)
     return EvalContext(subject=subject, cases=tuple(cases), mode=mode, controller=controller,
                        healthy=healthy)
+
+
+def loads_description(ctx: EvalContext) -> str:
+    """What loads the study's simulations carry, for its report."""
+    if ctx.mode != 'full':
+        return 'none (kinematic evaluation)'
+    if any(c.stance for c in ctx.cases):
+        return ("the ground loads of walking: the foot's load on the shank from the recordings' "
+                "force plates (ground reaction through the foot's inverse dynamics) and the hip's "
+                'motion, over every cycle, as knee simulate --stance')
+    return "the leg swinging in the air (knee fit --no-stance: no ground loads)"
 
 
 def _required_range(design: Design, cases: Sequence[GaitCase]) -> tuple[float, float, float, float]:
@@ -344,7 +416,7 @@ def _evaluate(design: Design, ctx: EvalContext) -> dict[str, Any]:
     dyn_by_side: dict[str, OrthosisDynamics] = {}
     for case in ctx.cases:
         if case.side not in dyn_by_side:
-            _, knee, label = subject_knee(ctx.subject, case.side)
+            _, knee, label = subject_knee(ctx.subject, case.side, case.stance)
             try:
                 dyn_by_side[case.side] = OrthosisDynamics(None, op, knee=knee)
             except OrthosisGeometryError as exc:
@@ -385,8 +457,7 @@ def simulate_cycle(dyn: OrthosisDynamics, case: GaitCase, sl: slice, q_min: floa
     range-of-motion limits); arrays per frame, or None if the state diverged."""
     t = case.time_s[sl]
     q_ref = np.clip(case.flexion_rad[sl], q_min, q_max)
-    w = inputs.matrix({'thigh_angle_rad': case.thigh_rad[sl], 'thigh_rate_rad_s': case.thigh_rate_rad_s[sl],
-                       'thigh_acc_rad_s2': case.thigh_acc_rad_s2[sl]}, f'gait case {case.name}')
+    w = case.inputs(sl)
     lead = 1.0 / dyn.params.position_loop_gain_1_s
     q_lead = np.interp(t + lead, t, q_ref)
     u_all = np.clip(np.asarray(dyn.linkage.screw_length(q_lead), float), dyn.u_min, dyn.u_max)
@@ -424,7 +495,7 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
     from knee_model.plant import Plant
     from knee_orthosis_ctrl.closed_loop import Controller, FloatClock, LoopStep, run_closed_loop
     from knee_orthosis_ctrl.params import load_controller_params
-    from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
+    from knee_orthosis_ctrl.reference import RomLimits
 
     t = case.time_s[sl]
     rate = float(round(1.0 / float(np.median(np.diff(t))), 6))
@@ -432,9 +503,9 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
         'mode': 'orthosis', 'side': case.side, 'rate_hz': rate,
         'orthosis_rom_min_rad': float(rom_min_rad), 'orthosis_rom_max_rad': float(rom_max_rad)})
     rom = RomLimits(params.rom_min_rad, params.rom_max_rad)
-    ref = RecordedReference(t, case.flexion_rad[sl], rom, thigh_angle_rad=case.thigh_rad[sl],
-                            thigh_rate_rad_s=case.thigh_rate_rad_s[sl],
-                            thigh_acc_rad_s2=case.thigh_acc_rad_s2[sl])
+    # the cycle of the recording's reference: the femur's turning and, with stance, the hip's
+    # motion and the foot's load, fed to the plant as the model node is fed (knee simulate)
+    ref = case.reference.segment(sl.start, sl.stop, rom)
     plant = Plant(None, mode='orthosis', integration_rate_hz=max(1000.0, rate), publish_rate_hz=rate,
                   initial_flexion_rad=float(ref.flexion_rad[0]), model=dyn)
     t0 = ref.t_start

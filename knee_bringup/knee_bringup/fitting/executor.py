@@ -29,6 +29,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, Callable, Iterable, Sequence
 
+import numpy as np
 from tqdm import tqdm
 
 from knee_bringup.fitting.progress import StudyProgress
@@ -80,12 +81,15 @@ def code_version(controller: str = 'feedforward') -> str:
 
 def evaluation_key(design: Design, ctx: EvalContext, version: str) -> str:
     """sha256 over the design's physical content, the subject, the inputs (file digests, sides,
-    cycles), the mode and the code version."""
+    cycles, with or without the ground loads, and the exogenous signals themselves: what the
+    kinetics made of the force plates), the mode and the code version."""
     blob = json.dumps({
         'design': design.key_dict(), 'subject': ctx.subject.key_dict(), 'mode': ctx.mode,
         'controller': ctx.controller,
         'healthy': [[n, list(map(list, p))] for n, p in ctx.healthy],
-        'inputs': [[c.digest, c.side, [list(t) for t in c.cycles]] for c in ctx.cases],
+        'inputs': [[c.digest, c.side, [list(t) for t in c.cycles], c.stance,
+                    hashlib.sha256(np.ascontiguousarray(c.reference.w).tobytes()).hexdigest()]
+                   for c in ctx.cases],
         'code': version}, sort_keys=True, default=float)
     return hashlib.sha256(blob.encode()).hexdigest()
 

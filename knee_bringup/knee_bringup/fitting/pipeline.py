@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from knee_bringup.fitting.design import DesignSpace
-from knee_bringup.fitting.evaluate import CONTROLLER_LABELS, EvalContext
+from knee_bringup.fitting.evaluate import CONTROLLER_LABELS, EvalContext, loads_description
 from knee_bringup.fitting.executor import ResultStore, Runner
 from knee_bringup.fitting.progress import StudyProgress
 from knee_bringup.fitting.report import (PARETO_NAME, REPORT_NAME, TABLE_NAME, plot_pareto,
@@ -125,6 +125,7 @@ def _write_outputs(space: DesignSpace, ctx: EvalContext, out: Path, results: lis
                  inputs=list(inputs) or [c.name for c in ctx.cases], ranked=ranked,
                  pareto_names=[r['name'] for r in pareto], executor=executor_name,
                  evaluated=evaluated, reused=reused, knee_model=knee_model, controller=controller,
-                 optimiser_message=opt_msg)
+                 optimiser_message=opt_msg, loads=loads_description(ctx),
+                 input_notes=[n for c in ctx.cases for n in c.notes])
     return StudyOutcome(out_dir=out, ranked=ranked, winner=winner, pareto=pareto,
                         evaluated=evaluated, reused=reused, executor=executor_name)

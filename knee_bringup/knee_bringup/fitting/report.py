@@ -173,8 +173,10 @@ def explain_winner(winner: dict[str, Any], ranked: Sequence[dict[str, Any]], spa
 def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: Sequence[str],
                  ranked: Sequence[dict[str, Any]], pareto_names: Sequence[str], executor: str,
                  evaluated: int, reused: int, knee_model: str, controller: str,
-                 optimiser_message: str) -> Path:
-    """The markdown report (see docs/fitting.md)."""
+                 optimiser_message: str, loads: str = '', input_notes: Sequence[str] = ()) -> Path:
+    """The markdown report (see docs/fitting.md).  ``loads``: what the simulations carry
+    (:func:`knee_bringup.fitting.evaluate.loads_description`); ``input_notes``: what the inputs
+    lack (cycles left out, signals missing)."""
     winner = next((r for r in ranked if status(r, space) == 'ok'), None)
     out = [f'# Orthosis fitting study: {space.study}', '',
            f'- subject: {subject_name}', f"- gait recordings: {', '.join(inputs)}",
@@ -187,6 +189,8 @@ def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: S
            f'- designs ranked: {len(ranked)} ({evaluated} evaluated now, {reused} taken from the result store); '
            f'executor: {executor}',
            f'- knee model: {knee_model}; controller: {controller}',
+           *([f'- loads: {loads}'] if loads else []),
+           *(f'- input note: {n}' for n in input_notes),
            f'- optimiser: {space.optimiser}: {optimiser_message}', '']
     out.append('## Why the winner wins')
     out.append('')

@@ -1,0 +1,87 @@
+"""The fitting study with the ground loads of walking (issue 9 section 2: `knee fit` finds
+designs that can carry stance, its metrics use the stance loads).
+
+`knee fit --mode full` simulates every cycle with the foot's load on the shank from the
+recording's force plates and the hip's motion (``load_gait_cases(stance=True)``, the default), as
+`knee simulate --stance` does; ``stance=False`` is the leg swinging in the air.  Data: the bundled
+Vicon walk (knee_mocap/data/PiG_Motion3_FF.c3d) and its static trial for the subject.
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from knee_bringup.fitting.design import Design, default_values, load_motor_catalogue
+from knee_bringup.fitting.evaluate import (evaluate_design, load_gait_cases, loads_description,
+                                           make_context)
+from knee_bringup.fitting.subject import subject_from_static
+from knee_mocap.recording import load_recording
+from knee_model import inputs
+from scipy.constants import g as STANDARD_GRAVITY_M_S2
+
+DATA = Path(__file__).resolve().parents[2] / 'knee_mocap' / 'knee_mocap' / 'data'
+WALK = DATA / 'PiG_Motion3_FF.c3d'
+
+
+@pytest.fixture(scope='module')
+def subject():
+    return subject_from_static(load_recording(DATA / 'PiG_Calibration3_FF.c3d'))
+
+
+@pytest.fixture(scope='module')
+def contexts(subject):
+    return {stance: make_context(subject, load_gait_cases([WALK], subject, stance=stance), 'full')
+            for stance in (True, False)}
+
+
+def _design() -> Design:
+    return Design('thesis_default', default_values(), load_motor_catalogue()['flat_70w'])
+
+
+def test_stance_cases_keep_the_cycles_whose_foot_is_on_the_plates(contexts, subject) -> None:
+    """Left: both full cycles on the plates.  Right: one of its two cycles has frames off the
+    plates (the foot's load unknown there): it is left out, and the case's notes say so.  In
+    every kept cycle the foot pushes on the shank with about the body's weight (the peak axial
+    ankle force 0.9-1.5 BW: the ground reaction's 1.1-1.3 BW loading peak less the foot's own
+    weight), and the load is zero in mid-swing."""
+    loaded, in_air = (contexts[s].cases for s in (True, False))
+    assert [(c.side, len(c.cycles)) for c in in_air] == [('left', 2), ('right', 2)]
+    assert [(c.side, len(c.cycles), c.stance) for c in loaded] == [('left', 2, True),
+                                                                   ('right', 1, True)]
+    right = loaded[1]
+    assert any('left out' in n and 'off the force plates' in n for n in right.notes), right.notes
+    bw = subject.body_mass_kg * STANDARD_GRAVITY_M_S2
+    for case in loaded:
+        for sl in case.cycle_slices():
+            axial = np.abs(case.inputs(sl)[:, inputs.INDEX['ankle_force_proximal_n']])
+            assert 0.9 <= axial.max() / bw <= 1.5, (case.name, axial.max() / bw)
+            # swing (the last 30 % of the cycle): the foot in the air, its own weight and inertia
+            # only (a foot of about 1 kg: well under 0.1 BW)
+            assert np.median(axial[-len(axial) * 3 // 10:]) / bw <= 0.1
+    for case in in_air:
+        assert not np.any(case.inputs(slice(None))[:, inputs.INDEX['ankle_force_proximal_n']])
+    assert loads_description(contexts[True]).startswith('the ground loads of walking')
+    assert loads_description(contexts[False]).startswith('the leg swinging in the air')
+
+
+def test_the_default_design_cannot_carry_stance_for_heat(contexts) -> None:
+    """The passive knee in the default orthosis (feedforward controller): with the ground loads
+    the straps, the ligaments and the motor carry the body's weight in stance, so every load
+    grows against the leg in the air, and the motor's RMS torque passes its continuous rating
+    (the winding's heat binds, as `knee demo`'s drive section says for the MPC: 2.3x there);
+    in the air it stays within it.  The design is infeasible either way for its speed (the swing),
+    a limit the ground loads do not change."""
+    loaded = evaluate_design(_design(), contexts[True])
+    in_air = evaluate_design(_design(), contexts[False])
+    m, a = loaded['metrics'], in_air['metrics']
+    assert m['cycles'] == 3.0 and a['cycles'] == 4.0
+    assert m['strap_force_peak_n'] >= 2.0 * a['strap_force_peak_n']
+    assert m['acl_tension_peak_n'] >= 2.0 * a['acl_tension_peak_n']
+    assert m['motor_torque_rms_ratio'] > 1.2 and a['motor_torque_rms_ratio'] < 1.0
+    for r in (loaded, in_air):
+        assert not r['feasible'] and 'motor speed' in r['reason']
+    # the healthy-mode reference run carries the same loads: the quadriceps-driven ACL peak of
+    # loading response grows too
+    h_loaded, h_air = contexts[True].healthy_peaks(), contexts[False].healthy_peaks()
+    assert h_loaded is not None and h_air is not None
+    assert h_loaded['acl_tension_peak_n'] > h_air['acl_tension_peak_n']
