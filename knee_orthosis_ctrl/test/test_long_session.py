@@ -23,6 +23,7 @@ from knee_mocap.events import detect_events, full_cycles
 from knee_mocap.long_walk import (LONG_WALK_CYCLES, STRESS_WALK_COPIES, repeat_cycle,
                                   tile_recording)
 from knee_mocap.recording import load_recording
+from knee_model import inputs
 
 from knee_orthosis_ctrl.closed_loop import build_loop, simulate, write_run
 from knee_orthosis_ctrl.run_summary import DRIFT_FIRST_CYCLES, DRIFT_LAST_CYCLES
@@ -190,3 +191,54 @@ def _force_qp_failure(ctl) -> object:
     mpc._lam_x = mpc._lam_a = None
     mpc._v = None
     return bad
+
+
+@pytest.mark.parametrize('mode', ['orthosis', 'assist'])
+def test_faults_in_the_ground_loads_keep_the_commands_within_limits(mode: str) -> None:
+    """Issue 9 section 2: the supervisor keeps its guarantees with the ground loads in the loop.
+    The bundled walk with the stance inputs (plant and preview), and faults injected into what
+    the mocap node would publish: the foot's load NaN for 80 ms (a dropped force plate: the
+    plant takes no load for the frame, the MPC's preview is not finite), a spike of 20 body
+    weights for 50 ms (a wild amplifier), the load frozen for 250 ms (a stale wrench), and the
+    hip's acceleration at 500 m/s^2 for 80 ms (a marker swap).  Every command stays inside the
+    stroke and the speed limit, the plant's state stays finite, and 0.5 s after each fault the
+    supervisor is in normal operation again.  Measured (both modes): the NaN holds from 0.51 s,
+    when it enters the 0.2 s preview, to 0.82 s; the MPC solves through the other three."""
+    setup = build_loop(mode, BUNDLED, 'left', stance=True)
+    loop, ctl, ref = setup.loop, setup.loop.controller, setup.loop.reference
+    dt = setup.params.dt_s
+    t = ref.time_s
+    ankle = [inputs.INDEX[n] for n in inputs.ANKLE_SIGNALS]
+    axial, hip_x = inputs.INDEX['ankle_force_proximal_n'], inputs.INDEX['hip_acc_x_m_s2']
+    body_weight_n = 74.0 * 9.81
+    windows = {'nan': (0.70, 0.78), 'spike': (1.20, 1.25), 'stale': (1.60, 1.85),
+               'hip': (2.20, 2.28)}
+
+    def span(name: str) -> np.ndarray:
+        a, b = windows[name]
+        return (t >= a) & (t < b)
+
+    ref.w[np.ix_(span('nan'), ankle)] = np.nan
+    ref.w[span('spike'), axial] = 20.0 * body_weight_n
+    frozen = span('stale')
+    ref.w[np.ix_(frozen, ankle)] = ref.w[np.argmax(frozen), ankle]
+    ref.w[span('hip'), hip_x] = 500.0
+    assert ref.load_measured is not None
+    ref.load_measured[:] = True                  # every frame publishes its (faulty) wrench
+    for k in range(setup.n_steps):
+        loop.step(k)
+    rows = loop.rows
+    time_s = np.array([r['time_s'] for r in rows])
+    u = np.array([r['command_m'] for r in rows])
+    lim = ctl.limits
+    assert np.all(np.isfinite(u)) and u.min() >= lim.u_min_m and u.max() <= lim.u_max_m
+    assert np.all(np.abs(np.diff(u)) <= lim.du_max_m_s * dt * (1 + 1e-9) + 1e-12)
+    assert loop.plant.nonfinite_ticks == 0 and np.all(np.isfinite(loop.plant.x))
+    states = [r['supervisor_state'] for r in rows]
+    # the NaN preview was seen (the MPC cannot solve on it: hold) ...
+    in_nan = (time_s >= windows['nan'][0]) & (time_s < windows['nan'][1])
+    assert any(s != SupervisorState.NORMAL.value for s, m in zip(states, in_nan) if m)
+    # ... and after every fault normal operation again within 0.5 s
+    for name, (_, end) in windows.items():
+        k = int(np.searchsorted(time_s, end + RECOVERY_LIMIT_S))
+        assert states[k] == SupervisorState.NORMAL.value, (name, time_s[k], states[k])
