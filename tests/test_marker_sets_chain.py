@@ -70,7 +70,7 @@ def test_simulate_a_mocap_toolbox_file(tmp_path, files) -> None:
 def test_fit_reads_the_set_through_the_subject(files) -> None:
     subject = load_subject(files['subject'])
     assert subject.static_trial == str(files['static'])
-    cases = load_gait_cases([files['walk']], subject, sides=['left', 'right'])
+    cases = load_gait_cases([files['walk']], subject, sides=['left', 'right'], stance=False)
     pig = compute_knee_angles(load_recording(WALK))
     assert {c.side for c in cases} == {'left', 'right'}
     for case in cases:

@@ -85,3 +85,17 @@ def test_the_default_design_cannot_carry_stance_for_heat(contexts) -> None:
     h_loaded, h_air = contexts[True].healthy_peaks(), contexts[False].healthy_peaks()
     assert h_loaded is not None and h_air is not None
     assert h_loaded['acl_tension_peak_n'] > h_air['acl_tension_peak_n']
+
+
+def test_a_drive_too_weak_to_hold_the_stance_is_infeasible_with_its_reason(contexts) -> None:
+    """A light motor (compact_40w: 0.2 N*m peak) on a 12 mm lead without belt reduction cannot
+    hold the knee where a cycle starts: the design is infeasible and says why, and the
+    evaluation does not raise (a study goes on with its other designs; bench_fit.py's sample
+    stopped here before)."""
+    vals = default_values()
+    vals.update(screw_lead_m=0.012, belt_ratio=1.0)
+    weak = Design('weak', vals, load_motor_catalogue()['compact_40w'])
+    loaded = evaluate_design(weak, contexts[True])
+    assert not loaded['feasible']
+    assert loaded['reason'].startswith('cannot hold the knee at the start of a cycle of '
+                                       'PiG_Motion3_FF.c3d:'), loaded['reason']

@@ -63,6 +63,12 @@ class OrthosisGeometryError(ValueError):
     """The linkage does not assemble (or is singular) somewhere in the requested range."""
 
 
+class OrthosisEquilibriumError(ValueError):
+    """No static equilibrium of the knee in the orthosis at the flexion asked for: the load (the
+    body's weight in stance) needs more than the drive can hold, or the pose is beyond the
+    stroke."""
+
+
 @dataclass(frozen=True)
 class OrthosisParams:
     """Orthosis parameters (SI, unit-named).  Defaults and sources: docs/orthosis.md.
@@ -1071,8 +1077,9 @@ class OrthosisDynamics:
             else:
                 sol = s
         if sol is None:
-            raise ValueError(f'OrthosisDynamics: no static equilibrium at knee flexion {q_rad!r} rad '
-                             f'(beyond the stroke or the motor torque?)')
+            raise OrthosisEquilibriumError(
+                f'OrthosisDynamics: no static equilibrium at knee flexion {q_rad!r} rad '
+                '(beyond the stroke or the motor torque?)')
         x = np.array([q_rad, 0.0, sol[0], 0.0, sol[1], 0.0])
         return x, float(sol[2])
 

@@ -53,8 +53,9 @@ from knee_mocap.events import detect_events, full_cycles
 from knee_mocap.recording import load_recording
 from knee_model.dynamics import KneeDynamics, without_foot
 from knee_model.linkage import KneeLinkage
-from knee_model.orthosis import (HingeKnee, KneeTerms, OrthosisDynamics, OrthosisGeometryError,
-                                 OrthosisLinkage, OrthosisParamsError, passive_knee_terms)
+from knee_model.orthosis import (HingeKnee, KneeTerms, OrthosisDynamics, OrthosisEquilibriumError,
+                                 OrthosisGeometryError, OrthosisLinkage, OrthosisParamsError,
+                                 passive_knee_terms)
 from knee_model.params import KneeParams
 
 MODES = ('full', 'kinematic')
@@ -150,7 +151,8 @@ def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
             try:
                 kinetics = compute_kinetics(rec, subject.pig_measurements())
             except NoForcePlatesError as exc:
-                raise ValueError(f'{path}: {exc} (or knee fit --no-stance: the leg in the air)'
+                where = '' if str(path) in str(exc) else f'{path}: '
+                raise ValueError(f'{where}{exc} (or knee fit --no-stance: the leg in the air)'
                                  ) from exc
         for side in (sides or ang.sides):
             if side not in ang.sides:
@@ -423,11 +425,16 @@ def _evaluate(design: Design, ctx: EvalContext) -> dict[str, Any]:
                 return _infeasible(f'cannot assemble: {exc}')
         dyn = dyn_by_side[case.side]
         for sl in case.cycle_slices():
-            if ctx.controller == 'mpc':
-                seg = simulate_cycle_mpc(dyn, case, sl, design.value('rom_min_rad'),
-                                         design.value('rom_max_rad'))
-            else:
-                seg = simulate_cycle(dyn, case, sl, need_lo, need_hi)
+            try:
+                if ctx.controller == 'mpc':
+                    seg = simulate_cycle_mpc(dyn, case, sl, design.value('rom_min_rad'),
+                                             design.value('rom_max_rad'))
+                else:
+                    seg = simulate_cycle(dyn, case, sl, need_lo, need_hi)
+            except OrthosisEquilibriumError as exc:
+                # the drive cannot hold the knee where the cycle starts (the stance load)
+                return _infeasible(f'cannot hold the knee at the start of a cycle of {case.name} '
+                                   f'(t = {case.time_s[sl][0]:.2f} s): {exc}')
             if seg is None:
                 return _infeasible(f'simulation diverged on {case.name}')
             segments.append(seg)
