@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from knee_bringup.bagutil import read_messages
-from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
+from knee_bringup.graph import MODEL_STATUS_TOPIC, STATUS_TOPIC
+from knee_model.plant import COMMAND_TOPIC
 from knee_bringup.launcher import bundled_input
 from knee_bringup.recorder import jazzy_typestore
 from knee_orthosis_ctrl.closed_loop import simulate

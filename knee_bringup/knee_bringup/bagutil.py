@@ -383,7 +383,8 @@ def bag_to_run_files(bag: str | Path, run_dir: str | Path, mode: str, input_path
     (``knee_orthosis_ctrl.closed_loop.model_drive``), for the summary's ``drive`` block of an
     orthosis run.  Returns the summary.
     """
-    from knee_bringup.graph import COMMAND_TOPIC, MODEL_STATUS_TOPIC, STATUS_TOPIC
+    from knee_bringup.graph import MODEL_STATUS_TOPIC, STATUS_TOPIC
+    from knee_model.plant import COMMAND_TOPIC
     from knee_orthosis_ctrl.run_summary import COLUMNS, summarise, timeseries_columns
     from knee_mocap.events import GaitEvent, full_cycles
     from knee_model.plant import KNEE_JOINTS, ORTHOSIS_JOINTS

@@ -36,7 +36,7 @@ from typing import Union
 
 from knee_mocap.topics import kinetics_topics
 from knee_model.plant import MODES as PLANT_MODES
-from knee_model.plant import fits_orthosis
+from knee_model.plant import COMMAND_TOPIC, fits_orthosis
 
 #: the run modes (contract: ``--mode healthy|orthosis``; addition: ``assist``,
 #: ``knee_model.plant.MODES``).
@@ -72,12 +72,6 @@ RECORDER_NODE = 'recorder_node'
 STATUS_TOPIC = '/knee/controller_status'
 #: the model node's validity status (on change, and once per second of plant time).
 MODEL_STATUS_TOPIC = '/knee/model_status'
-#: the command topic of each mode (controller -> model).
-COMMAND_TOPIC: dict[str, str] = {
-    'healthy': '/knee/quadriceps_length_cmd',
-    'orthosis': '/orthosis/screw_length_cmd',
-    'assist': '/orthosis/screw_length_cmd',
-}
 #: the measured stream the run is timed by (its silence ends a run, see the launcher).
 MEASUREMENT_TOPIC: dict[str, str] = {
     'vicon': '/mocap/vicon/joint_states',

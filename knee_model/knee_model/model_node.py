@@ -44,15 +44,15 @@ import time
 from typing import Any
 
 from knee_model.params import PARAMETER_SPECS, default_params, params_from_mapping
-from knee_model.plant import (KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant, fits_orthosis,
-                              StanceInput, ThighInput, joint_rows)
+from knee_model.plant import (COMMAND_TOPIC, KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant,
+                              StanceInput, ThighInput, fits_orthosis, joint_rows)
 
 NODE_NAME = 'model_node'
 KNEE_TOPIC = '/knee/joint_states'
 ORTHOSIS_TOPIC = '/orthosis/joint_states'
 VICON_TOPIC = '/mocap/vicon/joint_states'
-QUAD_CMD_TOPIC = '/knee/quadriceps_length_cmd'
-SCREW_CMD_TOPIC = '/orthosis/screw_length_cmd'
+QUAD_CMD_TOPIC = COMMAND_TOPIC['healthy']
+SCREW_CMD_TOPIC = COMMAND_TOPIC['orthosis']
 #: the foot's load on the shank at the ankle centre (knee_mocap's mocap node, from the
 #: recording's kinetics; frame ``<side>_shank``), read with ``stance: true``.
 ANKLE_WRENCH_TOPIC = '/mocap/{side}/ankle_wrench'
@@ -175,7 +175,7 @@ def make_node_class() -> type:
             self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if fits_orthosis(mode) else None
             self.pub_status = self.create_publisher(DiagnosticArray, MODEL_STATUS_TOPIC, 10)
             self._status_sent: tuple[int, int] | None = None     # (violations, stamp ns)
-            cmd_topic = QUAD_CMD_TOPIC if mode == 'healthy' else SCREW_CMD_TOPIC
+            cmd_topic = COMMAND_TOPIC[mode]
             self.create_subscription(Float64, cmd_topic, self._on_command, 10)
             # lock-step: a lost frame would stall the chain (the mocap publisher is RELIABLE)
             vicon_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE) \

@@ -34,6 +34,14 @@ MODES = ('healthy', 'orthosis', 'assist')
 #: the modes with the orthosis fitted: the controller commands the ball screw, the model
 #: publishes the orthosis's joint states.
 ORTHOSIS_MODES = ('orthosis', 'assist')
+#: the command topic of each mode (controller -> model node, std_msgs/Float64, m): the quadriceps
+#: length set-point in healthy mode, the ball-screw length set-point with the orthosis.  The one
+#: definition: the model node, the controller node, the graph and the bag reader take it here.
+COMMAND_TOPIC: dict[str, str] = {
+    'healthy': '/knee/quadriceps_length_cmd',
+    'orthosis': '/orthosis/screw_length_cmd',
+    'assist': '/orthosis/screw_length_cmd',
+}
 
 
 def fits_orthosis(mode: str) -> bool:

@@ -47,15 +47,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from knee_model.plant import fits_orthosis
+from knee_model.plant import COMMAND_TOPIC, fits_orthosis
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
                                             initial_set_point, stamp_time_s)
 from knee_orthosis_ctrl.params import (PARAMETER_SPECS, ControllerParams, load_controller_params,
                                        params_from_mapping)
 from knee_orthosis_ctrl.supervisor import SupervisorEvent, SupervisorState
 
-COMMAND_TOPIC = {'healthy': '/knee/quadriceps_length_cmd', 'orthosis': '/orthosis/screw_length_cmd',
-                 'assist': '/orthosis/screw_length_cmd'}
 #: joint-state row holding the actuator's measured set-point variable per mode.
 ACTUATOR_JOINT = {'healthy': ('knee', 'quadriceps'), 'orthosis': ('orthosis', 'ball_screw'),
                   'assist': ('orthosis', 'ball_screw')}

@@ -47,10 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'to the subject for --side (fields set in the --params model_node '
                              'section win)')
     parser.add_argument('--stance', action='store_true',
-                        help="offline only: the plant and the MPC's preview also get the "
-                             "recording's foot load at the ankle (force plates through the foot's "
-                             "inverse dynamics) and hip motion, and the knee has no foot of its own "
-                             '(issue 9 section 1; the ROS graph does not carry these yet)')
+                        help="the plant and the MPC's preview also get the recording's foot "
+                             "load at the ankle (force plates through the foot's inverse "
+                             'dynamics) and hip motion, and the knee has no foot of its own (knee '
+                             'launch --stance runs the same in the ROS graph)')
     parser.add_argument('--no-compile', action='store_true',
                         help='evaluate the MPC and the plant with the casadi virtual machine (no C compiler)')
 
