@@ -48,9 +48,17 @@ def stats(ms: np.ndarray) -> str:
             f'max {np.max(ms):7.3f} ms   (n = {ms.size})')
 
 
+def rmse_deg(errors_rad: list[float]) -> float:
+    return float(np.degrees(np.sqrt(np.mean(np.square(errors_rad)))))
+
+
+#: the QP solvers the real-time iteration is also run with, as peers (casadi conic plugins)
+QP_PEERS = ('daqp', 'qpoases')
+
+
 def main() -> int:
     from knee_orthosis_ctrl.closed_loop import LoopStep, build_loop
-    from knee_orthosis_ctrl.mpc import IpoptMpc
+    from knee_orthosis_ctrl.mpc import PHASES, IpoptMpc
     from knee_orthosis_ctrl.simulate_cli import _default_input
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -82,7 +90,9 @@ def main() -> int:
           f'{time.perf_counter() - t_build:.1f} s')
     n = setup.n_steps if args.steps <= 0 else min(args.steps, setup.n_steps)
     visited = []
-    rti_ms = []
+    rti_ms: list[float] = []
+    phase_ms: list[list[float]] = []
+    errors: list[float] = []
 
     def timed(s: LoopStep) -> None:
         """Keep the step's solve time and what the ipopt baseline needs to solve it again."""
@@ -90,12 +100,38 @@ def main() -> int:
         if not step.result.ok:
             print(f'  RTI step {s.k} failed: {step.result.status}')
         rti_ms.append(step.result.solve_time_s * 1e3)
+        phase_ms.append([1e3 * v for v in step.result.phase_s])
+        errors.append(s.knee_flexion_rad - step.reference_rad)
         assert step.x is not None, 'the loop offers the state before each step'
         visited.append((s.t, step.x.copy(), step.u_prev, step.result.u))
 
     loop.run(n, timed)
     rti = np.array(rti_ms)
-    print(f'RTI MPC (this package)   : {stats(rti)}', flush=True)
+    print(f'RTI MPC (this package)   : {stats(rti)}   QP {params.qp_solver}', flush=True)
+    # where the time goes (issue 10 section 2): the phases the MPC times, the rest is Python
+    phases = np.array(phase_ms)
+    for i, name in enumerate(PHASES):
+        print(f'  {name:22s}: {stats(phases[:, i])}')
+    print(f'  {"python glue":22s}: {stats(rti - phases.sum(axis=1))}')
+    print(f'  tracking RMSE over the run: {rmse_deg(errors):.3f} deg', flush=True)
+    # the same real-time iteration with the other QP solvers casadi offers (the QP is the tail)
+    for solver in [s for s in QP_PEERS if s != params.qp_solver]:
+        peer = build_loop(args.mode, _default_input(), 'left', params_path=args.params,
+                          stance=not args.no_stance,
+                          params=setup.params.replace(qp_solver=solver))
+        peer_ms: list[float] = []
+        peer_err: list[float] = []
+        fails = 0
+
+        def keep(s: LoopStep, out: list[float] = peer_ms, err: list[float] = peer_err) -> None:
+            nonlocal fails
+            out.append(s.control.result.solve_time_s * 1e3)
+            err.append(s.knee_flexion_rad - s.control.reference_rad)
+            fails += not s.control.result.ok
+
+        peer.loop.run(n, keep)
+        print(f'RTI with QP {solver:12s}: {stats(np.array(peer_ms))}   failures {fails}   '
+              f'tracking RMSE {rmse_deg(peer_err):.3f} deg', flush=True)
     if args.peer_steps <= 0:
         return 0
     # consecutive steps from the first heel strike on, where a warm start has a previous solution

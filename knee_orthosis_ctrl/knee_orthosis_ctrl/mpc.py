@@ -72,6 +72,11 @@ class OutputConstraint:
     scale: float
 
 
+#: the timed phases of a real-time-iteration step (:attr:`MpcResult.phase_s`); the rest of
+#: ``solve_time_s`` is Python glue (checks, copies, warm start)
+PHASES = ('trajectory', 'condensing', 'qp')
+
+
 @dataclass(frozen=True)
 class MpcResult:
     """One controller step."""
@@ -84,6 +89,9 @@ class MpcResult:
     predicted_flexion_rad: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     max_slack: float = 0.0
     binding: tuple[str, ...] = ()
+    #: seconds spent in each of :data:`PHASES` in this step (the compiled rollout with its
+    #: jacobians, the compiled condensing, the QP solver); zeros where a step did not get there
+    phase_s: tuple[float, ...] = (0.0, 0.0, 0.0)
 
 
 def _model_attr(model: Any, name: str) -> float:
@@ -471,6 +479,7 @@ class Mpc:
         self._ubv = np.concatenate([np.ones(N), np.full(pb.ns, np.inf)])
         self._solver = self._new_solver(len(lo))
         self.solver_restarts = 0
+        self._phase: list[float] = [0.0, 0.0, 0.0]    # seconds per PHASES of the current step
         self.reset()
 
     def _new_solver(self, n_rows: int) -> ca.Function:
@@ -514,6 +523,7 @@ class Mpc:
         the first move is taken from it.  ``w`` defaults to the window's exogenous input.
         """
         t_start = time.perf_counter()
+        self._phase = [0.0, 0.0, 0.0]
         pb = self.problem
         N = pb.N
         x0 = np.asarray(x, float).reshape(-1)
@@ -566,8 +576,10 @@ class Mpc:
             self.solver_restarts += 1
             self._cold = False
         dv0 = np.clip(np.concatenate([np.zeros(N), S0]), lbx, ubx)
+        t_qp = time.perf_counter()
         try:
             sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=dv0, **lam)
+            self._phase[2] += time.perf_counter() - t_qp
         except RuntimeError as exc:
             self.reset()
             return self._fail(f'QP solver error: {str(exc).splitlines()[0]}', t_start, u_prev)
@@ -603,7 +615,8 @@ class Mpc:
         self._u_last = u
         return MpcResult(u=u, ok=True, status=status, solve_time_s=time.perf_counter() - t_start,
                          u_plan=u_plan, predicted_flexion_rad=X[pb.iq].copy(),
-                         max_slack=float(np.max(v[N:])), binding=pb.binding(v[:N], v[N:], ups))
+                         max_slack=float(np.max(v[N:])), binding=pb.binding(v[:N], v[N:], ups),
+                         phase_s=tuple(self._phase))
 
     def _bind_buffers(self) -> None:
         """Evaluate the trajectory and the condensing through casadi's buffer interface:
@@ -639,7 +652,10 @@ class Mpc:
         z[:nx] = x0
         z[nx:nx + N] = pb.unscale_u(Usbar)
         z[nx + N:] = W.reshape(-1, order='F')
+        t0 = time.perf_counter()
         self._traj_run()
+        t1 = time.perf_counter()
+        self._phase[0] += t1 - t0
         if not np.all(np.isfinite(self._T)):
             return None
         P = self._P
@@ -648,6 +664,7 @@ class Mpc:
         P[2 * N + 2] = ups
         P[2 * N + 3:] = Usbar
         self._cond_run()
+        self._phase[1] += time.perf_counter() - t1
         H, g, A, b, M = self._cond_views
         if not self._finite(H, g, A, b):
             return None
@@ -683,7 +700,7 @@ class Mpc:
 
     def _fail(self, status: str, t_start: float, u_prev: float) -> MpcResult:
         return MpcResult(u=u_prev, ok=False, status=status,
-                         solve_time_s=time.perf_counter() - t_start)
+                         solve_time_s=time.perf_counter() - t_start, phase_s=tuple(self._phase))
 
 
 class IpoptMpc:

@@ -64,6 +64,8 @@ def test_tracks_a_sine_within_a_degree_and_respects_stroke_and_speed(knee: KneeD
         win = ref.window(ref.time_s[k], params.horizon_steps, params.dt_s)
         r = mpc.solve(x, win, u_prev=u)
         assert r.ok, r.status
+        # where the step's time went (bench_controller prints it): each phase ran, within the step
+        assert len(r.phase_s) == 3 and min(r.phase_s) > 0.0 and sum(r.phase_s) < r.solve_time_s
         assert knee.u_min <= r.u <= knee.u_max
         assert abs(r.u - u) <= knee.du_max * params.dt_s * (1 + 1e-6)
         assert np.all(np.abs(np.diff(np.r_[u, r.u_plan])) <= knee.du_max * params.dt_s * 1.0001)
