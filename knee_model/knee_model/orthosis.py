@@ -1048,8 +1048,11 @@ class OrthosisDynamics:
             xs = ca.vertcat(qs, 0.0, unk[0], 0.0, unk[1], 0.0)
             acc = self.f(xs, unk[2], ws)
             res = ca.Function('res', [unk, ca.vertcat(qs, ws)], [ca.vertcat(acc[1], acc[3], acc[5])])
+            # a guess outside the linkage's domain evaluates to NaN: solve() rejects that result
+            # and tries the next guess, so casadi's own NaN warnings are only noise here
             self._static_solver = ca.rootfinder('static', 'newton', res,
-                                                {'abstol': 1e-10, 'max_iter': 60, 'error_on_fail': False})
+                                                {'abstol': 1e-10, 'max_iter': 60, 'error_on_fail': False,
+                                                 'show_eval_warnings': False})
         solver = self._static_solver
 
         def solve(q: float, guess: list[float]) -> np.ndarray | None:
