@@ -45,14 +45,12 @@ from typing import Any
 
 from knee_model.params import PARAMETER_SPECS, default_params, params_from_mapping
 from knee_model.plant import (COMMAND_TOPIC, KNEE_JOINTS, MODES, ORTHOSIS_JOINTS, SIDES, AnkleWrench, Plant,
-                              StanceInput, ThighInput, fits_orthosis, joint_rows)
+                              StanceInput, ThighInput, fits_orthosis, joint_rows, mode_model)
 
 NODE_NAME = 'model_node'
 KNEE_TOPIC = '/knee/joint_states'
 ORTHOSIS_TOPIC = '/orthosis/joint_states'
 VICON_TOPIC = '/mocap/vicon/joint_states'
-QUAD_CMD_TOPIC = COMMAND_TOPIC['healthy']
-SCREW_CMD_TOPIC = COMMAND_TOPIC['orthosis']
 #: the foot's load on the shank at the ankle centre (knee_mocap's mocap node, from the
 #: recording's kinetics; frame ``<side>_shank``), read with ``stance: true``.
 ANKLE_WRENCH_TOPIC = '/mocap/{side}/ankle_wrench'
@@ -145,14 +143,12 @@ def make_node_class() -> type:
                 from knee_model.dynamics import without_foot
                 params = without_foot(params)
             self.mode, self.side = mode, side
-            model = None
+            orthosis_params = None
             if fits_orthosis(mode):
-                from knee_model.dynamics import AssistedKnee
-                from knee_model.orthosis import OrthosisDynamics
                 from knee_model.orthosis import params_from_mapping as orthosis_from_mapping
-                model = OrthosisDynamics(params, orthosis_from_mapping(
-                    {n: gp(n) for n in ORTHOSIS_PARAMETER_SPECS}, 'model_node parameters'),
-                    knee=AssistedKnee(params) if mode == 'assist' else None)
+                orthosis_params = orthosis_from_mapping(
+                    {n: gp(n) for n in ORTHOSIS_PARAMETER_SPECS}, 'model_node parameters')
+            model = mode_model(mode, params, orthosis_params)
             #: assist: the knee angle the patient intends (the latest finite frame's)
             self._intended = (float(gp('initial_flexion_rad')), 0.0)
             self.plant = Plant(params, mode, float(gp('integration_rate_hz')), float(gp('publish_rate_hz')),
@@ -286,13 +282,9 @@ def make_node_class() -> type:
             self.plant.set_inputs(values)
 
         def _lockstep_first_frame(self, msg: JointState, t_ns: int) -> None:
-            try:
-                k = list(msg.name).index(f'{self.side}_knee_flexion')
-                q0 = float(msg.position[k])
-            except (ValueError, IndexError):
-                k, q0 = -1, math.nan
-            # the recording's knee rate at that frame: the plant starts in its state
-            qd0 = float(msg.velocity[k]) if 0 <= k < len(msg.velocity) else 0.0
+            row = self._joint_row(msg, f'{self.side}_knee_flexion')
+            # the recording's knee angle and rate at that frame: the plant starts in its state
+            q0, qd0 = row if row is not None else (math.nan, 0.0)
             qd0 = qd0 if math.isfinite(qd0) else 0.0
             if not math.isfinite(q0):
                 self.get_logger().warn(f'first frame without {self.side}_knee_flexion: starting at the '

@@ -48,6 +48,23 @@ def fits_orthosis(mode: str) -> bool:
     """Whether ``mode`` has the orthosis on the knee (:data:`ORTHOSIS_MODES`)."""
     return mode in ORTHOSIS_MODES
 
+
+def mode_model(mode: str, params: KneeParams | None = None, orthosis_params: Any = None) -> Any:
+    """The model of ``mode`` (:data:`MODES`), the one place a mode becomes a model (the plant,
+    the model node, the controller's prediction model): ``healthy``, the muscle-driven
+    :class:`knee_model.dynamics.KneeDynamics`; ``orthosis``, the passive knee in
+    :class:`knee_model.orthosis.OrthosisDynamics` (``orthosis_params``: an ``OrthosisParams``,
+    default the packaged ones); ``assist``, the same with the patient's own muscles
+    (:class:`knee_model.dynamics.AssistedKnee`)."""
+    if mode not in MODES:
+        raise ValueError(f"mode '{mode}' not one of {', '.join(MODES)}")
+    if mode == 'healthy':
+        return KneeDynamics(params)
+    from knee_model.dynamics import AssistedKnee
+    from knee_model.orthosis import OrthosisDynamics  # the other engineer's module, lazily
+    return OrthosisDynamics(params, orthosis_params,
+                            knee=AssistedKnee(params) if mode == 'assist' else None)
+
 SIDES = ('left', 'right')
 
 #: /knee/joint_states rows: (name, position output, velocity output or None, effort output or None)
@@ -326,12 +343,7 @@ class Plant:
         self.dt_s = 1.0 / (publish_rate_hz * self.substeps)
         self.mode = mode
         if model is None:
-            if mode == 'healthy':
-                model = KneeDynamics(params)
-            else:
-                from knee_model.dynamics import AssistedKnee
-                from knee_model.orthosis import OrthosisDynamics  # the other engineer's module, lazily
-                model = OrthosisDynamics(params, knee=AssistedKnee(params) if mode == 'assist' else None)
+            model = mode_model(mode, params)
         self.model = model
         self.u_min, self.u_max = float(model.u_min), float(model.u_max)
         if tuple(getattr(model, 'exogenous_names', inputs.NAMES)) != inputs.NAMES or int(model.nw) != inputs.NW:

@@ -19,7 +19,8 @@ from std_msgs.msg import Float64
 
 from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
-from knee_model.model_node import KNEE_TOPIC, QUAD_CMD_TOPIC, VICON_TOPIC, make_node_class
+from knee_model.model_node import KNEE_TOPIC, VICON_TOPIC, make_node_class
+from knee_model.plant import COMMAND_TOPIC
 
 EXPECTED = ['knee_flexion', 'patella_flexion', 'quadriceps', 'patellar_ligament', 'acl', 'pcl',
             'tibia_ap_translation', 'tibiofemoral_contact', 'knee_passive_tissue']
@@ -45,7 +46,7 @@ def graph():
     model, peer, ex = _model_and_peer(ctx, 'model_node_test_peer')
     received: list[JointState] = []
     peer.create_subscription(JointState, KNEE_TOPIC, received.append, 10)
-    cmd = peer.create_publisher(Float64, QUAD_CMD_TOPIC, 10)
+    cmd = peer.create_publisher(Float64, COMMAND_TOPIC['healthy'], 10)
     vicon = peer.create_publisher(JointState, VICON_TOPIC, 10)
     yield model, peer, ex, received, cmd, vicon
     ex.shutdown()
@@ -135,7 +136,7 @@ def test_thigh_motion_moves_the_femur(graph) -> None:
 
 def test_orthosis_mode_publishes_orthosis_states() -> None:
     """mode:=orthosis builds knee_model.orthosis.OrthosisDynamics and takes the screw command."""
-    from knee_model.model_node import ORTHOSIS_TOPIC, SCREW_CMD_TOPIC
+    from knee_model.model_node import ORTHOSIS_TOPIC
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     try:
@@ -144,7 +145,7 @@ def test_orthosis_mode_publishes_orthosis_states() -> None:
         orth: list[JointState] = []
         peer.create_subscription(JointState, KNEE_TOPIC, knee.append, 10)
         peer.create_subscription(JointState, ORTHOSIS_TOPIC, orth.append, 10)
-        cmd = peer.create_publisher(Float64, SCREW_CMD_TOPIC, 10)
+        cmd = peer.create_publisher(Float64, COMMAND_TOPIC['orthosis'], 10)
         _wait_for_match(ex, cmd)
         u0 = float(model.plant.u[0])
         cmd.publish(Float64(data=float('nan')))
@@ -220,7 +221,7 @@ def test_lockstep_integrates_one_period_per_command_from_the_first_frame() -> No
                                           publish_rate_hz=100.0, side='left')
         received: list[JointState] = []
         peer.create_subscription(JointState, KNEE_TOPIC, received.append, 10)
-        cmd = peer.create_publisher(Float64, QUAD_CMD_TOPIC, 10)
+        cmd = peer.create_publisher(Float64, COMMAND_TOPIC['healthy'], 10)
         vicon = peer.create_publisher(JointState, VICON_TOPIC, 10)
         _wait_for_match(ex, vicon)
         _wait_for_match(ex, cmd)
@@ -333,7 +334,7 @@ def test_stance_lockstep_takes_each_frames_ankle_wrench_and_hip_motion() -> None
         assert model.plant.model.params.foot_mass_kg == 0.0
         received: list[JointState] = []
         peer.create_subscription(JointState, KNEE_TOPIC, received.append, 10)
-        cmd = peer.create_publisher(Float64, QUAD_CMD_TOPIC, 10)
+        cmd = peer.create_publisher(Float64, COMMAND_TOPIC['healthy'], 10)
         vicon = peer.create_publisher(JointState, VICON_TOPIC, 10)
         wrench = peer.create_publisher(WrenchStamped, '/mocap/left/ankle_wrench', 10)
         for pub in (vicon, cmd, wrench):

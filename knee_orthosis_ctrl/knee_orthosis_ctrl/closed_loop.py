@@ -43,7 +43,7 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 import numpy as np
 import yaml
 from knee_model import inputs
-from knee_model.plant import MODES, fits_orthosis
+from knee_model.plant import MODES, fits_orthosis, mode_model
 
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
@@ -366,13 +366,11 @@ def build_model(mode: str, params_path: str | Path | None = None, subject: Any =
     if stance:
         from knee_model.dynamics import without_foot
         knee_params = without_foot(knee_params)
-    if mode == 'healthy':
-        from knee_model.dynamics import KneeDynamics
-        return KneeDynamics(knee_params)
-    from knee_model.dynamics import AssistedKnee
-    from knee_model.orthosis import OrthosisDynamics, load_orthosis_params
-    return OrthosisDynamics(knee_params, load_orthosis_params(_model_params_path(params_path)),
-                            knee=AssistedKnee(knee_params) if mode == 'assist' else None)
+    orthosis_params = None
+    if fits_orthosis(mode):
+        from knee_model.orthosis import load_orthosis_params
+        orthosis_params = load_orthosis_params(_model_params_path(params_path))
+    return mode_model(mode, knee_params, orthosis_params)
 
 
 def _gait_phase(t: float, cycles: Sequence[tuple[float, float]]) -> float | None:
