@@ -28,6 +28,7 @@ from knee_bringup.markers import GROUP_COLOURS, ModelSceneBuilder, Scene, load_c
 from knee_bringup.metrics import RunAnalysis
 from knee_bringup.plots import MEASURED_STYLE, SIMULATED_STYLE
 from knee_bringup.runfiles import SIMULATED_KNEE
+from knee_model.plant import fits_orthosis
 
 DEFAULT_FPS = 15
 DPI = 80
@@ -212,7 +213,7 @@ class RunScenes:
 
         q = np.radians(at(SIMULATED_KNEE.column))
         tensions = {name: at(col) for name, col in RUN_TENSION_COLUMNS.items() if run.has(col)}
-        if run.mode != 'healthy':
+        if fits_orthosis(run.mode):
             return self.builder.scene(q, np.radians(at('hinge_angle_deg')),
                                       at('thigh_strap_displacement_mm') / 1000.0, tensions)
         return self.builder.scene(q, tensions_n=tensions)

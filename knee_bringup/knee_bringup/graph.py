@@ -222,7 +222,7 @@ def measurement_subscribers(specs: Sequence[NodeSpec]) -> int:
 #: the launch arguments of the graph: name -> (type, default, description).  The defaults are
 #: those of ``knee launch`` (the bundled walking recording, fast mode, an mcap bag).
 LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
-    'mode': ('str', 'healthy', 'healthy | orthosis'),
+    'mode': ('str', 'healthy', ' | '.join(PLANT_MODES)),
     'input': ('str', '', 'recording to replay (empty: the bundled vicon-pig-walk C3D)'),
     'fast': ('bool', 'true', 'lock-step replay as fast as the graph keeps up, equal to knee '
              'simulate (false: at the recording rate); on /clock either way'),

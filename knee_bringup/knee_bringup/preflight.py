@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 
 from knee_model.params import (WILDCARD_SECTION, check_parameter_names, unknown_name_message)
+from knee_model.plant import fits_orthosis
 
 
 class _DeclaredNames:
@@ -140,7 +141,7 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
         subj = load_subject(subject)
         knee = subject_knee_params(subj, side, model_path)
     del knee
-    if mode != 'healthy':
+    if fits_orthosis(mode):
         from knee_model.orthosis import load_orthosis_params
         load_orthosis_params(model_path)
     check_recording(input_path, side, recording_subject(subj))

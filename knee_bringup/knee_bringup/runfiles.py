@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from knee_mocap.events import EVENTS as EVENT_NAMES
+from knee_model.plant import fits_orthosis
 from knee_mocap.events import SIDES, GaitEvent
 from knee_orthosis_ctrl import run_summary
 
@@ -139,7 +140,7 @@ def read_summary(path: Path) -> dict[str, Any]:
         raise RunFileError(f"{path}: key 'mode' is {data['mode']!r}, expected one of {MODES}")
     if data['side'] not in SIDES:
         raise RunFileError(f"{path}: key 'side' is {data['side']!r}, expected one of {SIDES}")
-    if data['mode'] != 'healthy':
+    if fits_orthosis(data['mode']):
         for key in SUMMARY_ORTHOSIS_KEYS:
             if key not in data:
                 raise RunFileError(f"{path}: key '{key}' missing (orthosis mode)")
@@ -167,7 +168,7 @@ def read_timeseries(path: Path, mode: str) -> dict[str, np.ndarray]:
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         raise RunFileError(f"{path}: column '{dup}' appears twice")
-    required = TIMESERIES_COLUMNS + (TIMESERIES_ORTHOSIS_COLUMNS if mode != 'healthy' else ())
+    required = TIMESERIES_COLUMNS + (TIMESERIES_ORTHOSIS_COLUMNS if fits_orthosis(mode) else ())
     for col in required:
         if col not in header:
             raise RunFileError(f"{path}: column '{col}' missing ({mode} mode)")

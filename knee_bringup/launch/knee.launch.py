@@ -15,7 +15,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch_ros.actions import Node
 
 #: launch argument -> (type, default, description)
-ARGUMENTS = {'mode': ('str', 'healthy', 'healthy | orthosis'),
+ARGUMENTS = {'mode': ('str', 'healthy', 'healthy | orthosis | assist'),
  'input': ('str', '', 'recording to replay (empty: the bundled vicon-pig-walk C3D)'),
  'fast': ('bool',
           'true',

@@ -724,6 +724,7 @@ class PassiveKnee:
                 tibia_point_m: np.ndarray, qdd_rad_s2: float | None = None) -> dict[str, float]:
         """Knee outputs with an external force on the tibia; the acceleration follows from the
         knee's own equation (mass * qdd = passive + generalised external force) unless given."""
+        u = float(self._setpoint_function(np.asarray(w, float)))
         if qdd_rad_s2 is None:
             fq = ca.SX.sym('q')
             jac = ca.Function('j', [fq], [ca.jacobian(self.linkage.pose_sx(fq)['tibia_origin'], fq)])
@@ -733,11 +734,9 @@ class PassiveKnee:
             r = np.asarray(tibia_point_m, float) - origin
             dpoint = np.asarray(jac(q_f)).ravel() - np.array([-r[1], r[0]])   # omega = -1 per unit qdot
             q_ext = float(np.asarray(tibia_force_n, float) @ dpoint)
-            u = float(self._setpoint_function(np.asarray(w, float)))
             xdot = np.asarray(self.dynamics.f([q_f, float(qdot)], [u], np.asarray(w, float))).ravel()
             m = float(self.dynamics.mass_function(q_f))
             qdd_rad_s2 = float(xdot[1]) + q_ext / m
-        u = float(self._setpoint_function(np.asarray(w, float)))
         return self.dynamics.outputs(np.array([q, qdot]), u, w, tibia_force_n, tibia_point_m, qdd_rad_s2)
 
 

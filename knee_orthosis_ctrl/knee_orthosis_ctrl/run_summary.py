@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
+from knee_model.plant import fits_orthosis
 from scipy.constants import g as STANDARD_GRAVITY_M_S2
 
 _DEG_PER_RAD = 180.0 / math.pi
@@ -138,7 +139,7 @@ def timeseries_columns(mode: str, launch: bool = False) -> tuple[str, ...]:
     """The ``timeseries.csv`` header of a run in ``mode``: ``knee simulate``'s (every column in
     :data:`TIMESERIES` order), or with ``launch`` a launched run's (its columns, the numbers
     first, then the text)."""
-    cols = [c for c in TIMESERIES if mode != 'healthy' or not c.orthosis]
+    cols = [c for c in TIMESERIES if fits_orthosis(mode) or not c.orthosis]
     if not launch:
         return tuple(c.name for c in cols)
     cols = [c for c in cols if c.launch]
@@ -362,12 +363,12 @@ def summarise(series: Mapping[str, np.ndarray], mode: str, cycles: Sequence[tupl
             'knee_rmse_last_cycles_deg': float(np.mean(last)),
             'change_deg': float(np.mean(last) - np.mean(first))}
     peak_span = in_cycles & valid
-    keys = dict(PEAK_KEYS, **(ORTHOSIS_PEAK_KEYS if mode != 'healthy' else {}))
+    keys = dict(PEAK_KEYS, **(ORTHOSIS_PEAK_KEYS if fits_orthosis(mode) else {}))
     for key, cols in keys.items():
         present = [np.asarray(series[c], float) for c in cols if c in series]
         if present:
             summary[key] = _peak_abs(np.concatenate([p[peak_span] for p in present]))
-    if mode != 'healthy' and 'motor_torque_nm' in series:
+    if fits_orthosis(mode) and 'motor_torque_nm' in series:
         summary.update(drive_summary(series, peak_span, drive))
     weight_n = None if body_mass_kg is None else float(body_mass_kg) * STANDARD_GRAVITY_M_S2
     summary['body_mass_kg'] = None if body_mass_kg is None else float(body_mass_kg)
