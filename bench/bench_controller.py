@@ -3,7 +3,8 @@
 Runs the orthosis-mode closed loop of ``knee simulate`` (``closed_loop.build_loop``, the one loop
 engine) on vicon-pig-walk (bundled PiG_Motion3_FF.c3d, left knee) with the controller's default
 parameters (100 Hz, horizon 20), timing every real-time-iteration step
-(``knee_orthosis_ctrl.mpc.Mpc``, compiled linearisation and condensing, qpOASES).  Then, in the
+(``knee_orthosis_ctrl.mpc.Mpc``, compiled linearisation and condensing, DAQP; the whole step, its
+latency from state to command and its preparation between steps, docs/controller.md).  Then, in the
 same run, the same optimal control problem (``IpoptMpc``: nonlinear multiple shooting, ipopt) is
 solved as a practitioner would run it in a loop: at ``--peer-steps`` consecutive states the
 closed loop visited from the first heel strike on (the same reference window and last command),
@@ -90,7 +91,10 @@ def main() -> int:
           f'{time.perf_counter() - t_build:.1f} s')
     n = setup.n_steps if args.steps <= 0 else min(args.steps, setup.n_steps)
     visited = []
-    rti_ms: list[float] = []
+    rti_ms: list[float] = []            # the whole step: preparation + feedback
+    latency_ms: list[float] = []        # the feedback: state in, command out (solve_time_s)
+    prepare_ms: list[float] = []
+    ahead: list[bool] = []
     phase_ms: list[list[float]] = []
     errors: list[float] = []
 
@@ -99,20 +103,31 @@ def main() -> int:
         step = s.control
         if not step.result.ok:
             print(f'  RTI step {s.k} failed: {step.result.status}')
-        rti_ms.append(step.result.solve_time_s * 1e3)
-        phase_ms.append([1e3 * v for v in step.result.phase_s])
+        r = step.result
+        latency_ms.append(r.solve_time_s * 1e3)
+        prepare_ms.append(r.prepare_time_s * 1e3)
+        ahead.append(r.prepared_ahead)
+        rti_ms.append((r.solve_time_s + (r.prepare_time_s if r.prepared_ahead else 0.0)) * 1e3)
+        phase_ms.append([1e3 * v for v in r.phase_s])
         errors.append(s.knee_flexion_rad - step.reference_rad)
         assert step.x is not None, 'the loop offers the state before each step'
         visited.append((s.t, step.x.copy(), step.u_prev, step.result.u))
 
     loop.run(n, timed)
     rti = np.array(rti_ms)
-    print(f'RTI MPC (this package)   : {stats(rti)}   QP {params.qp_solver}', flush=True)
+    lat, prep, pre = np.array(latency_ms), np.array(prepare_ms), np.array(ahead, bool)
+    print(f'RTI MPC (this package), whole step (preparation + feedback): {stats(rti)}   '
+          f'QP {params.qp_solver}', flush=True)
+    # the split (docs/controller.md): what the state waits for, and what runs between the steps
+    print(f'  latency, state to command: {stats(lat[pre])}   (steps prepared ahead: '
+          f'{int(pre.sum())} of {pre.size})')
+    print(f'  preparation, between steps: {stats(prep[pre])}')
     # where the time goes (issue 10 section 2): the phases the MPC times, the rest is Python
     phases = np.array(phase_ms)
     for i, name in enumerate(PHASES):
-        print(f'  {name:22s}: {stats(phases[:, i])}')
-    print(f'  {"python glue":22s}: {stats(rti - phases.sum(axis=1))}')
+        print(f'  {name:26s}: {stats(phases[pre, i])}')
+    print(f'  {"python glue, preparation":26s}: {stats(prep[pre] - phases[pre, :2].sum(axis=1))}')
+    print(f'  {"python glue, feedback":26s}: {stats(lat[pre] - phases[pre, 2])}')
     print(f'  tracking RMSE over the run: {rmse_deg(errors):.3f} deg', flush=True)
     # the same real-time iteration with the other QP solvers casadi offers (the QP is the tail)
     for solver in [s for s in QP_PEERS if s != params.qp_solver]:
@@ -125,12 +140,13 @@ def main() -> int:
 
         def keep(s: LoopStep, out: list[float] = peer_ms, err: list[float] = peer_err) -> None:
             nonlocal fails
-            out.append(s.control.result.solve_time_s * 1e3)
+            r = s.control.result
+            out.append((r.solve_time_s + (r.prepare_time_s if r.prepared_ahead else 0.0)) * 1e3)
             err.append(s.knee_flexion_rad - s.control.reference_rad)
             fails += not s.control.result.ok
 
         peer.loop.run(n, keep)
-        print(f'RTI with QP {solver:12s}: {stats(np.array(peer_ms))}   failures {fails}   '
+        print(f'RTI with QP {solver:12s} (whole step): {stats(np.array(peer_ms))}   failures {fails}   '
               f'tracking RMSE {rmse_deg(peer_err):.3f} deg', flush=True)
     if args.peer_steps <= 0:
         return 0
@@ -174,8 +190,9 @@ def main() -> int:
             print(f'  first move |u_RTI - u_ipopt|: median {np.median(agree_arr) * 1e6:.1f} um, '
                   f'p95 {np.percentile(agree_arr, 95) * 1e6:.1f} um (speed limit per step '
                   f'{du_step * 1e6:.0f} um)', flush=True)
-    print(f'target p99 <= 1 ms: {"met" if np.percentile(rti, 99) <= 1.0 else "NOT met"} '
-          f'(p99 {np.percentile(rti, 99):.3f} ms)')
+    p99 = np.percentile(rti, 99)
+    print(f'target p99 <= 1 ms: {"met" if p99 <= 1.0 else "NOT met"} for the whole step (p99 '
+          f'{p99:.3f} ms); latency p99 {np.percentile(lat[pre], 99):.3f} ms')
     return 0
 
 

@@ -282,7 +282,7 @@ def status_figures(bag: Path, rate_hz: float) -> dict[str, object]:
     from knee_bringup.bagutil import read_messages
     from knee_bringup.recorder import jazzy_typestore
     store = jazzy_typestore()
-    stamps, solve, timeout, failed, states = [], [], [], [], []
+    stamps, solve, timeout, failed, states, prepare, ahead = [], [], [], [], [], [], []
     for m in read_messages(bag, topics={STATUS}):
         msg = store.deserialize_cdr(m.data, m.msgtype)
         st = msg.header.stamp
@@ -297,6 +297,11 @@ def status_figures(bag: Path, rate_hz: float) -> dict[str, object]:
             solve.append(float(values.get('solve_time_ms', 'nan')))
         except ValueError:
             solve.append(math.nan)
+        try:
+            prepare.append(float(values.get('prepare_time_ms', 'nan')))
+        except ValueError:
+            prepare.append(math.nan)
+        ahead.append(values.get('prepared_ahead') == '1')
         timeout.append('timeout' in values.get('status', text).lower())
         failed.append(values.get('solver_ok') != '1')
         states.append(values.get('supervisor_state', ''))
@@ -318,7 +323,9 @@ def status_figures(bag: Path, rate_hz: float) -> dict[str, object]:
         per_min = [int(timeout_a[minute == k].sum()) for k in range(int(minute.max()) + 1)]
         first = solve_a[(minute == 0) & np.isfinite(solve_a)]
         last = solve_a[(minute == minute.max()) & np.isfinite(solve_a)]
+    prep_a = np.array(prepare)
     return {'steps': int(t.size), 'timeouts': int(timeout_a.sum()),
+            'prepared_ahead': int(np.sum(ahead)), 'prepare': prep_a[np.isfinite(prep_a)],
             'failed': int(np.sum(failed)), 'missed': missed,
             'max_gap_ms': float(gaps.max() * 1e3) if gaps.size else math.nan,
             'changes': changes, 'timeouts_per_min': per_min,
@@ -413,6 +420,9 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
         print(f'solve time: first minute {pct(st["solve_first"])}; last minute '
               f'{pct(st["solve_last"])}; whole run p50 {summary.get("solve_time_ms_p50")}, '
               f'p99 {summary.get("solve_time_ms_p99")} ms (summary.json)', flush=True)
+        print(f'steps prepared ahead (RTI preparation between steps; then the solve time is '
+              f'the QP and its feedback): {st["prepared_ahead"]} of {st["steps"]}; preparation '
+              f'{pct(st["prepare"])}', flush=True)
         kinds: dict[str, int] = {}
         for _, a, b in st['changes']:
             kinds[f'{a}->{b}'] = kinds.get(f'{a}->{b}', 0) + 1

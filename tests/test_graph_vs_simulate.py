@@ -135,6 +135,13 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
     reported = np.array([float({kv.key: kv.value for kv in s.status[0].values}['command_m'])
                          for s in sorted(status, key=_stamp_ns)])
     assert np.allclose(sent, reported, rtol=0, atol=1e-9)
+    # the controller prepares each next step between the steps (RTI's split, docs/controller.md):
+    # every step after the first uses its preparation (none fails here), whose time it reports
+    values = [{kv.key: kv.value for kv in s.status[0].values} for s in sorted(status, key=_stamp_ns)]
+    solved = [v for v in values if v['solver_ok'] == '1']
+    assert len(solved) == len(values)
+    assert [v['prepared_ahead'] for v in values[1:]] == ['1'] * (len(values) - 1)
+    assert all(float(v['prepare_time_ms']) > 0.0 for v in values)
     assert 'lock-step: 0 answers timed out' in logs[name]
     # the run's island, in the summary and in the bag's metadata (custom_data)
     import yaml

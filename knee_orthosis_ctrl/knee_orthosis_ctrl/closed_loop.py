@@ -79,6 +79,13 @@ def stamp_time_s(t_ns: int) -> float:
     return int(t_ns) * 1e-9
 
 
+def next_step_time(t_s: float, dt_s: float) -> float:
+    """The time of the step after the one at ``t_s``, in integer-ns stamps as every step time
+    (:func:`stamp_time_s`): what the controller node prepares its next step for, the time
+    ``knee simulate``'s clock gives that step (bit-identical, docs/graph.md)."""
+    return stamp_time_s(stamp_ns(t_s) + stamp_ns(dt_s))
+
+
 def initial_set_point(model: Any, flexion_rad: float) -> float:
     """The actuator set-point a plant at rest at ``flexion_rad`` starts with: the rule of
     :class:`knee_model.plant.Plant` (``model.input_for_static`` with the femur still, ``w = 0``).
@@ -176,6 +183,8 @@ class Controller:
         self._state_t: float | None = None
         self._x: np.ndarray | None = None
         self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
+        self._prepared_t: float | None = None      # the time the MPC's next step is prepared for
+        self._solved_state_t: float | None = None  # the stamp of the state the last step used
 
     def warm_up(self, steps: int = 30) -> None:
         """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
@@ -193,6 +202,7 @@ class Controller:
         u = float(self.supervisor.last_command)
         for _ in range(steps):
             u = self.mpc.solve(x, window, u_prev=u).u
+            self.mpc.prepare(window, u_prev=u)
         self.mpc.reset()
 
     def restart(self, u0: float | None = None, t0: float = 0.0) -> None:
@@ -204,6 +214,8 @@ class Controller:
         self._state_t = None
         self._x = None
         self._last_command = None
+        self._prepared_t = None
+        self._solved_state_t = None
         self.mpc.reset()
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -271,12 +283,20 @@ class Controller:
             reason = 'no state measurement received yet'
         elif state_age > p.stale_timeout_s:
             reason = f'state measurement stale (none for more than {p.stale_timeout_s} s)'
+        prepared_t, self._prepared_t = self._prepared_t, None
+        if (prepared_t is None or abs(t - prepared_t) > 0.5 * p.dt_s
+                or self._state_t == self._solved_state_t):
+            # prepared for another step, or for a measurement that did not come (the state is
+            # the one the last step used: the preparation's prediction moved on, the knee's
+            # measurement did not): this step prepares its own from the state it has
+            self.mpc.discard_preparation()
         if reason:
             self.mpc.reset()
             result = MpcResult(u=sup.last_command, ok=False, status=reason, solve_time_s=0.0)
         else:
             assert window is not None and self._x is not None      # no reason: both are there
             result = self.mpc.solve(self._x, window, u_prev=sup.last_command)
+            self._solved_state_t = self._state_t
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)
         ref = float(window.flexion_rad[0]) if window is not None else math.nan
@@ -284,6 +304,27 @@ class Controller:
         self._last_command = (t, u)
         return ControlStep(t=t, u=u, result=result, reference_rad=ref, out_of_limits=out,
                            u_prev=u_prev, x=self._x)
+
+    def prepare(self, t_next: float) -> bool:
+        """Prepare the MPC's step at ``t_next`` (:meth:`Mpc.prepare`: the rollout, its
+        linearisation and the condensing, from the state the last step predicts, with the
+        command the supervisor sent), in the time between two steps; the next :meth:`step`
+        uses it if it comes within half a period of ``t_next`` with a new state measurement,
+        and then only solves the QP.
+        False if nothing could be prepared (no warm start, no reference): that step prepares
+        its own."""
+        self._prepared_t = None
+        p = self.params
+        if self.recorded is not None:
+            window = self.recorded.window(t_next, p.horizon_steps, p.dt_s)
+        elif self.live.has_sample:
+            window = self.live.window(t_next, p.horizon_steps, p.dt_s)
+        else:
+            return False
+        if not self.mpc.prepare(window, u_prev=float(self.supervisor.last_command)):
+            return False
+        self._prepared_t = t_next
+        return True
 
 
 @dataclass
@@ -539,6 +580,7 @@ class ClosedLoop:
                 knee_js[KNEE_JOINT] = (math.nan, math.nan)
             controller.offer_state(t, knee_js, orth_js)
         control = controller.step(t)
+        controller.prepare(self.time_of(k + 1))      # as the node does, after the command
         outputs = self.outputs
         q = outputs.get('knee_flexion_rad', float(plant.x[0]))
         valid = bool(plant.valid)
@@ -837,6 +879,7 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
             for name, count in sorted(binding_counts.items())},
         'supervisor_events': len(controller.events),
         'solver_restarts': controller.mpc.solver_restarts,
+        'preparation_fallbacks': controller.mpc.preparation_fallbacks,
         'controller': {'rate_hz': params.rate_hz, 'horizon_steps': params.horizon_steps,
                        'qp_solver': params.qp_solver},
         'subject': subject_info,

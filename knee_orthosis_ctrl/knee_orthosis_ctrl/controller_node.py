@@ -49,7 +49,8 @@ from std_srvs.srv import Trigger
 
 from knee_model.plant import COMMAND_TOPIC, fits_orthosis
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
-                                            initial_set_point, stamp_time_s)
+                                            initial_set_point, next_step_time,
+                                            stamp_time_s)
 from knee_orthosis_ctrl.params import (PARAMETER_SPECS, ControllerParams, load_controller_params,
                                        params_from_mapping)
 from knee_orthosis_ctrl.supervisor import SupervisorEvent, SupervisorState
@@ -67,7 +68,8 @@ STATUS_TOPIC = '/knee/controller_status'
 #: service (std_srvs/Trigger) that clears a latched fault (``latch_faults: true``).
 RESET_SERVICE = '~/reset_faults'
 STATUS_KEYS = ('command_m', 'solve_time_ms', 'solver_ok', 'status', 'supervisor_state',
-               'out_of_limits', 'binding', 'supervisor_reason')
+               'out_of_limits', 'binding', 'supervisor_reason', 'prepare_time_ms',
+               'prepared_ahead')
 
 
 def _descriptor(name: str, value: Any) -> ParameterDescriptor:
@@ -363,13 +365,19 @@ class ControllerNode(Node):
             self.ref_pub.publish(ref)
         r = step.result
         values = (f'{step.u:.12g}', f'{r.solve_time_s * 1e3:.6g}', str(int(r.ok)), r.status,
-                  state, str(int(out)), '+'.join(r.binding), reason)
+                  state, str(int(out)), '+'.join(r.binding), reason,
+                  f'{r.prepare_time_s * 1e3:.6g}', str(int(r.prepared_ahead)))
         diag = DiagnosticArray()
         diag.header.stamp = stamp
         diag.status = [DiagnosticStatus(
             level=DiagnosticStatus.OK if r.ok else DiagnosticStatus.WARN, name='controller_node',
             message=r.status, values=[KeyValue(key=k, value=v) for k, v in zip(STATUS_KEYS, values)])]
         self.status_pub.publish(diag)
+        # the next step's preparation (the rollout, linearisation and condensing), between the
+        # steps: the next state then only waits for the QP (Mpc.prepare)
+        with self._lock:
+            if self.controller is not None:
+                self.controller.prepare(next_step_time(t, self.controller.params.dt_s))
 
     def on_reset_faults(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:

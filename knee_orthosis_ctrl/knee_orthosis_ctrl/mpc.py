@@ -26,10 +26,14 @@ Optimal control problem over ``N`` steps of ``dt`` (``horizon_steps``, ``1/rate_
          u_min <= u_k <= u_max,  |u_k - u_{k-1}| <= du_max dt  (u_{-1} = last command sent)
          ROM_min - s <= q_k <= ROM_max + s,  y_lo - s <= y(x_k, u_k, w_k) <= y_hi + s,  s >= 0
 
-Real-time iteration (Diehl et al.): each step linearises ``F`` and ``y`` once about the shifted
-previous solution with casadi's algorithmic differentiation (the jacobian Functions are built
-once, mapped over the horizon and evaluated in one call), then solves one sparse QP with casadi's
-``conic`` (``osqp`` by default), warm-started from the previous primal/dual solution.
+Real-time iteration (Diehl et al.): each step linearises ``F`` and ``y`` once, along the model
+rolled out under the shifted previous plan, with casadi's algorithmic differentiation (compiled
+to C), condenses, and solves one dense QP with casadi's ``conic`` (DAQP by default).  The step is
+split as RTI's preparation and feedback phases: :meth:`Mpc.prepare`, called between two steps,
+does the rollout, linearisation and condensing from the state the model predicts for the next
+step; :meth:`Mpc.solve` then corrects that QP for the measured state, the reference and the last
+command (to first order in the state; exactly in the others, which enter affinely) and solves it.
+Without a preparation, :meth:`Mpc.solve` prepares from the measured state itself.
 
 Every step is checked twice: the QP solver's own status, **and** the solution itself - finite,
 ``x_0`` equal to the measured state, ``u`` within stroke and speed limits, linearised dynamics
@@ -90,8 +94,46 @@ class MpcResult:
     max_slack: float = 0.0
     binding: tuple[str, ...] = ()
     #: seconds spent in each of :data:`PHASES` in this step (the compiled rollout with its
-    #: jacobians, the compiled condensing, the QP solver); zeros where a step did not get there
+    #: jacobians, the compiled condensing, the QP solver); zeros where a step did not get there.
+    #: The first two belong to the preparation, which ran ahead (:meth:`Mpc.prepare`) if
+    #: ``prepared_ahead``: then ``solve_time_s`` holds only the QP and its feedback
     phase_s: tuple[float, ...] = (0.0, 0.0, 0.0)
+    #: the step's QP was prepared during the previous period (:meth:`Mpc.prepare`)
+    prepared_ahead: bool = False
+    #: seconds the preparation of this step's QP took (ahead, or inside ``solve_time_s``)
+    prepare_time_s: float = 0.0
+
+
+@dataclass
+class _Linearisation:
+    """One step's QP, prepared about a model rollout from ``x0`` (:meth:`Mpc.prepare`), in
+    the deviation ``dv`` of the plan from ``Usbar`` (the arrays are views of the condensing's
+    buffers, valid until its next call): cost ``1/2 dv'H dv + g'dv``, rows ``A dv + b``,
+    predicted states ``a + M dv`` (stacked); and their first-order change with the measured
+    state's deviation ``dx0`` from ``x0`` (``Hx``: of g, ``Ax``: of b, ``Mx``: of a) and with the
+    feedback parameters ``p`` = [reference, reference rate, last command] (``Gp``: of g, ``Bp``:
+    of b; exact, the QP is affine in them)."""
+
+    x0: NDArray[np.float64]
+    p: NDArray[np.float64]
+    Usbar: NDArray[np.float64]
+    S0: NDArray[np.float64]
+    lam: dict[str, Any]
+    H: NDArray[np.float64]
+    g: NDArray[np.float64]
+    A: NDArray[np.float64]
+    b: NDArray[np.float64]
+    a: NDArray[np.float64]
+    M: NDArray[np.float64]
+    Hx: NDArray[np.float64]
+    Ax: NDArray[np.float64]
+    Mx: NDArray[np.float64]
+    Gp: NDArray[np.float64]
+    Bp: NDArray[np.float64]
+    w0: NDArray[np.float64]         # the exogenous input of the first step
+    phase: tuple[float, float]
+    time_s: float = 0.0
+    ahead: bool = False
 
 
 def _model_attr(model: Any, name: str) -> float:
@@ -398,10 +440,21 @@ class Mpc:
             X_list.append(xk)
         T_out = ca.vertcat(*X_list, *(Y_list or [ca.MX(0, 1)]), *L_list)
         traj = ca.Function(f'knee_mpc_traj_{nx}x{nc}x{N}s{stride}l{ls}', [zin], [T_out])
-        # --- condensing: x_k = Xbar_k + M_k dv, dv = [dUs (N), slacks (ns)] -----------------
-        # M_{k+1} = A_j M_k + B_j u_half e_k;  y_k = Ybar_k + C_j M_k dv + D_j u_half dUs_k
-        # (j: the node's linearisation; at zero deviation the prediction is the rollout itself)
+        # --- one step of the model from the measured state under the command sent: where the
+        # next step is prepared from (:meth:`prepare`)
+        z1 = ca.SX.sym('z1', nx + 1 + nw)
+        step1 = ca.Function(f'knee_mpc_step_{nx}x{nw}', [z1],
+                            [pb.F(z1[:nx], z1[nx], z1[nx + 1:])])
+        # --- condensing: x_k = Xbar_k + M_k [dv; dx0], dv = [dUs (N), slacks (ns)], dx0 = the
+        # measured state's deviation from the state the rollout started at (zero unless the step
+        # was prepared ahead, :meth:`prepare`).  M_0 = [0 | I];
+        # M_{k+1} = A_j M_k + B_j u_half e_k;  y_k = Ybar_k + C_j M_k [dv; dx0] + D_j u_half dUs_k
+        # (j: the node's linearisation; at zero deviation the prediction is the rollout itself).
+        # The QP takes the dv columns; the dx0 columns, and the derivatives of g and of the row
+        # offsets in the reference and the last command (both enter affinely), are the feedback
+        # phase's corrections
         nv = N + pb.ns
+        nz = nv + nx
         T = ca.SX.sym('T', T_out.size1())
         Xbar = ca.reshape(T[:nx * (N + 1)], nx, N + 1)
         o = nx * (N + 1)
@@ -413,13 +466,13 @@ class Mpc:
         qdref = Pq[N + 1:2 * N + 2]
         ups = Pq[2 * N + 2]
         Usbar = Pq[2 * N + 3:]
-        M_k = ca.SX(nx, nv)
+        M_k = ca.horzcat(ca.SX(nx, nv), ca.SX.eye(nx))
         M_list, y_rows = [M_k], []
         for k in range(N):
             col = Lm[:, k // ls]
             Ak = ca.reshape(col[:nx * nx], nx, nx)
             Bk = col[nx * nx:nx * nx + nx]
-            e_k = ca.SX(1, nv)
+            e_k = ca.SX(1, nz)
             e_k[0, k] = pb.u_half
             if nc and k % stride == 0:
                 r = nx * nx + nx
@@ -432,7 +485,7 @@ class Mpc:
         av = Xbar[pb.iqd, 1:].T
         Mq = ca.vertcat(*[M_list[k][pb.iq, :] for k in range(1, N + 1)])
         Mv = ca.vertcat(*[M_list[k][pb.iqd, :] for k in range(1, N + 1)])
-        Dt = ca.horzcat(ca.DM(np.eye(N) - np.eye(N, k=-1)), ca.DM(N, pb.ns))
+        Dt = ca.horzcat(ca.DM(np.eye(N) - np.eye(N, k=-1)), ca.DM(N, pb.ns + nx))
         # input moves at zero deviation: the shifted plan's own moves (first one from ups)
         du_bar = Usbar - ca.vertcat(ups, Usbar[:-1])
         wq = np.full(N, params.tracking_weight_per_rad2)
@@ -440,12 +493,12 @@ class Mpc:
         Wq = ca.DM(np.diag(wq))
         cs, wv, wdu = pb.cost_scale, params.velocity_weight_per_rad2_s2, params.input_rate_weight
         w_soft = params.soft_constraint_weight
-        sel_s = ca.DM(np.concatenate([np.zeros(N), np.ones(pb.ns)]))
+        sel_s = ca.DM(np.concatenate([np.zeros(N), np.ones(pb.ns), np.zeros(nx)]))
         H = 2 * cs * (ca.mtimes([Mq.T, Wq, Mq]) + wv * ca.mtimes(Mv.T, Mv)
                       + wdu * ca.mtimes(Dt.T, Dt) + w_soft * ca.diag(sel_s))
         g = (2 * cs * (ca.mtimes([Mq.T, Wq, aq - qref[1:]]) + wv * ca.mtimes(Mv.T, av - qdref[1:])
                        + wdu * ca.mtimes(Dt.T, du_bar)) + cs * w_soft * sel_s)
-        e_rom = ca.DM(1, nv)
+        e_rom = ca.DM(1, nz)
         e_rom[0, N] = 1.0
         rows: list[ca.DM | ca.SX] = [Dt, Mq + ca.repmat(e_rom, N, 1), Mq - ca.repmat(e_rom, N, 1)]
         offs = [du_bar, aq, aq]
@@ -454,24 +507,30 @@ class Mpc:
             Yrows = ca.vertcat(*y_rows)      # node-major: (node, constraint)
             for i, c in enumerate(pb.constraints):
                 idx = [j * nc + i for j in range(nY)]
-                e_s = ca.DM(1, nv)
+                e_s = ca.DM(1, nz)
                 e_s[0, N + 1 + i] = 1.0
                 yoff = Ybar[i, :].T / c.scale
                 rows += [Yrows[idx, :] / c.scale + ca.repmat(e_s, nY, 1),
                          Yrows[idx, :] / c.scale - ca.repmat(e_s, nY, 1)]
                 offs += [yoff, yoff]
-        cond = ca.Function(f'knee_mpc_condense_{nx}x{nc}x{N}s{stride}l{ls}', [Pq, T],
-                           [ca.densify(H), ca.densify(g), ca.densify(ca.vertcat(*rows)),
-                            ca.densify(ca.vertcat(*offs)), ca.densify(ca.vertcat(*M_list))])
+        R, b_off, M_all = ca.vertcat(*rows), ca.vertcat(*offs), ca.vertcat(*M_list)
+        g_v = g[:nv]
+        p_fb = Pq[:2 * N + 3]          # reference, reference rate, last command
+        cond = ca.Function(f'knee_mpc_condense_{nx}x{nc}x{N}s{stride}l{ls}x0', [Pq, T],
+                           [ca.densify(e) for e in (
+                               H[:nv, :nv], g_v, R[:, :nv], b_off, M_all[:, :nv],
+                               H[:nv, nv:], R[:, nv:], M_all[:, nv:],
+                               ca.jacobian(g_v, p_fb), ca.jacobian(b_off, p_fb))])
         # the row bounds, in the order of _Problem.inequality_rows (shared with IpoptMpc)
         Xs = ca.SX.sym('X', nx, N + 1)
         _, lo, hi = pb.inequality_rows(Xs, ca.SX.sym('Us', N), ca.SX.sym('S', pb.ns),
                                        ca.SX.sym('Y', nc, nY) if nc else None,
                                        ca.SX.sym('ups'))
         if compile:
-            traj, cond = compiled(traj), compiled(cond)
+            traj, cond, step1 = compiled(traj), compiled(cond), compiled(step1)
         self._traj = traj
         self._cond = cond
+        self._step1 = step1
         self._bind_buffers()
         self._lo, self._hi = lo, hi
         self._nv = nv
@@ -479,6 +538,9 @@ class Mpc:
         self._ubv = np.concatenate([np.ones(N), np.full(pb.ns, np.inf)])
         self._solver = self._new_solver(len(lo))
         self.solver_restarts = 0
+        #: steps whose QP prepared ahead failed and that were prepared again from the measured
+        #: state (:meth:`solve`)
+        self.preparation_fallbacks = 0
         self._phase: list[float] = [0.0, 0.0, 0.0]    # seconds per PHASES of the current step
         self.reset()
 
@@ -514,18 +576,66 @@ class Mpc:
         self._lam_a: Any = None
         self._u_last: float | None = None
         self._cold = True
+        self._z1[:] = np.nan         # the last solved step's [x0, u (set by prepare), w0]
+        self._prep: _Linearisation | None = None
+
+    def discard_preparation(self) -> None:
+        """Forget a step prepared ahead (:meth:`prepare`): the next :meth:`solve` prepares its own
+        from the measured state (the caller's next step is not the one it was prepared for)."""
+        self._prep = None
+
+    def prepare(self, reference_window: ReferenceWindow, w: ArrayLike | None = None,
+                u_prev: float | None = None) -> bool:
+        """The preparation phase of the next step (real-time iteration's split, Diehl et al.):
+        roll the model out from the state it predicts one step after the last solved one (under
+        the command actually sent, ``u_prev``), linearise along it and condense, for the reference
+        window and exogenous input ``w`` of the next step.  The next :meth:`solve` then only
+        corrects the QP for where the knee really is, the reference and the last command (all
+        enter the QP affinely: a few matrix-vector products) and solves it: the latency from the
+        measured state to the command is the QP's, not the rollout's.
+
+        The exogenous input (the femur's motion, the ground loads) is taken as prepared: it enters
+        through the linearisation.  False (nothing prepared; the next step prepares its own) when
+        there is no warm start, or the window or the prediction is not finite."""
+        t_start = time.perf_counter()
+        self._prep = None
+        if self._v is None:
+            return False
+        pb = self.problem
+        qref, qdref = pb.reference(reference_window)
+        W = pb.w_matrix(reference_window, w)
+        u_prev = pb.clamp_u_prev(u_prev, self._u_last if self._u_last is not None else pb.u_mid)
+        ups = float(pb.scale_u(u_prev))
+        self._z1[pb.nx] = u_prev
+        self._step1_run()
+        x_pred = self._x1.copy()
+        if not (np.all(np.isfinite(x_pred)) and np.all(np.isfinite(W))
+                and np.all(np.isfinite(qref)) and np.all(np.isfinite(qdref))):
+            return False
+        try:
+            prep, _ = self._linearise(x_pred, W, qref, qdref, ups)
+        except RuntimeError:
+            return False
+        if prep is None:
+            return False
+        prep.time_s = time.perf_counter() - t_start
+        prep.ahead = True
+        self._prep = prep
+        return True
 
     def solve(self, x: ArrayLike, reference_window: ReferenceWindow, w: ArrayLike | None = None,
               u_prev: float | None = None) -> MpcResult:
-        """One RTI step from the measured state ``x``.
+        """One RTI step from the measured state ``x``: the step prepared ahead by :meth:`prepare`
+        if there is one (then only the feedback phase runs here), else prepared here.
 
         ``u_prev`` is the last command actually sent (after the supervisor); the speed limit of
         the first move is taken from it.  ``w`` defaults to the window's exogenous input.
+        ``solve_time_s`` of the result is this call's time (the latency from state to command).
         """
         t_start = time.perf_counter()
         self._phase = [0.0, 0.0, 0.0]
+        prep, self._prep = self._prep, None
         pb = self.problem
-        N = pb.N
         x0 = np.asarray(x, float).reshape(-1)
         if x0.shape != (pb.nx,):
             raise ValueError(f'MPC: state must have {pb.nx} entries, got {x0.shape}')
@@ -537,36 +647,53 @@ class Mpc:
                 and np.all(np.isfinite(qdref))):
             self.reset()
             return self._fail('non-finite state, reference or w', t_start, u_prev)
-        # the trajectory to linearise about: the model rolled out from the measured state under
-        # the shifted previous plan (cold: the last command held).  Always a trajectory of the
-        # model from where the knee is, so the QP's data stay of the size of the motion (a
-        # linearisation about the previous *linearised* prediction drifts: issue 12, and tracks
-        # no better on the bundled walk, docs/controller.md)
-        if self._v is None:
-            Usbar = np.full(N, ups)
-            S0 = np.zeros(pb.ns)
-            lam: dict[str, Any] = {}
-        else:
-            Us = self._v[:N]
-            Usbar = np.concatenate([Us[1:], Us[-1:]])
-            S0 = self._v[N:]
-            lam = {'lam_x0': self._lam_x, 'lam_a0': self._lam_a}
+        if prep is not None:
+            outcome = self._feedback(prep, x0, qref, qdref, ups, u_prev, t_start)
+            if isinstance(outcome, MpcResult):
+                return outcome
+            # the QP prepared about the predicted state failed (seen once in 36,000 steps: the
+            # prediction entered the stiff end of the extension range a few degrees before the
+            # knee did, and the condensed QP came out with a Hessian of condition 1e16): prepare
+            # from the measured state and solve again, as a step without a preparation does
+            self.preparation_fallbacks += 1
         try:
-            data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
-            if data is None and self._v is not None:
-                # the shifted plan drives the model out of its domain: hold the last command
-                Usbar = np.full(N, ups)
-                lam = {}
-                data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
+            prep, why = self._linearise(x0, W, qref, qdref, ups)
         except RuntimeError as exc:
             self.reset()
-            return self._fail(f'linearisation failed: {str(exc).splitlines()[0]}', t_start,
-                              u_prev)
-        if data is None:
+            return self._fail(f'linearisation failed: {str(exc).splitlines()[0]}', t_start, u_prev)
+        if prep is None:
             self.reset()
-            return self._fail('the prediction model leaves its domain (non-finite rollout or '
-                              'linearisation)', t_start, u_prev)
-        H, g, A, b, a, M = data
+            return self._fail(why, t_start, u_prev)
+        prep.time_s = time.perf_counter() - t_start
+        outcome = self._feedback(prep, x0, qref, qdref, ups, u_prev, t_start)
+        if isinstance(outcome, MpcResult):
+            return outcome
+        self.reset()
+        return self._fail(outcome, t_start, u_prev, prep)
+
+    def _feedback(self, prep: _Linearisation, x0: NDArray, qref: NDArray, qdref: NDArray,
+                  ups: float, u_prev: float, t_start: float) -> MpcResult | str:
+        """The feedback phase: the QP of ``prep`` for the measured state ``x0``, reference and
+        last command (``ups`` scaled), solved and checked; the result, or why it failed (the
+        caller decides what a failure means)."""
+        pb = self.problem
+        N = pb.N
+        H, A = prep.H, prep.A
+        if prep.ahead:
+            # the prepared QP, corrected to first order for the measured state's deviation from
+            # the predicted one, and for the reference and last command (exact: the QP is affine
+            # in them)
+            dx0 = x0 - prep.x0
+            dp = np.concatenate([qref, qdref, [ups]]) - prep.p
+            g = prep.g + prep.Hx @ dx0 + prep.Gp @ dp
+            b = prep.b + prep.Ax @ dx0 + prep.Bp @ dp
+            a = prep.a + prep.Mx @ dx0
+            if not self._finite(g, b, a):
+                return 'non-finite feedback of the prepared step'
+        else:
+            g, b, a = prep.g, prep.b, prep.a
+        self._phase[0], self._phase[1] = prep.phase
+        Usbar, M = prep.Usbar, prep.M
         vbar = np.concatenate([Usbar, np.zeros(pb.ns)])
         # bounds of the deviation dv = v - vbar; the slacks are not shifted (vbar = 0 there)
         lbx, ubx = self._lbv - vbar, self._ubv - vbar
@@ -575,19 +702,20 @@ class Mpc:
             self._solver = self._new_solver(len(self._lo))
             self.solver_restarts += 1
             self._cold = False
-        dv0 = np.clip(np.concatenate([np.zeros(N), S0]), lbx, ubx)
+        dv0 = np.clip(np.concatenate([np.zeros(N), prep.S0]), lbx, ubx)
         t_qp = time.perf_counter()
         try:
-            sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=dv0, **lam)
+            sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=dv0,
+                               **prep.lam)
             self._phase[2] += time.perf_counter() - t_qp
         except RuntimeError as exc:
-            self.reset()
-            return self._fail(f'QP solver error: {str(exc).splitlines()[0]}', t_start, u_prev)
+            self._cold = True         # no hot-start memory of a failed QP
+            return f'QP solver error: {str(exc).splitlines()[0]}'
         stats = self._solver.stats()
         status = str(stats.get('return_status', 'unknown'))
         dv = np.asarray(sol['x']).reshape(-1)
         v = vbar + dv
-        problem = None
+        problem: str | None = None
         if not stats.get('success', False):
             problem = 'QP solver reported failure'
         elif not np.all(np.isfinite(dv)):
@@ -597,26 +725,65 @@ class Mpc:
             Av = A @ dv
             problem = self._check(v, Av, lba, uba, X, x0, ups)
         if problem is not None:
-            self.reset()
-            return self._fail(f'{problem} [{status}]', t_start, u_prev)
+            self._cold = True
+            return f'{problem} [{status}]'
         # a correct solution: the warm start of the next step, even if it came too late to be
         # used now (a late step is not a failed one: starting the next cold would make it slower
         # and the next late too, a cascade seen on the real-time graph)
         self._v = v
         self._lam_x = sol['lam_x']
         self._lam_a = sol['lam_a']
+        nx = pb.nx
+        self._z1[:nx] = x0                            # where prepare predicts the next step from
+        self._z1[nx + 1:] = prep.w0
         elapsed = time.perf_counter() - t_start
         if self.enforce_timeout and elapsed > self.params.solve_timeout_s:
             return self._fail(f'timeout ({elapsed * 1e3:.2f} ms > '
                               f'{self.params.solve_timeout_s * 1e3:.2f} ms) [{status}]', t_start,
-                              u_prev)
+                              u_prev, prep)
         u_plan = np.clip(pb.unscale_u(v[:N]), pb.u_min, pb.u_max)
         u = float(u_plan[0])
         self._u_last = u
         return MpcResult(u=u, ok=True, status=status, solve_time_s=time.perf_counter() - t_start,
                          u_plan=u_plan, predicted_flexion_rad=X[pb.iq].copy(),
                          max_slack=float(np.max(v[N:])), binding=pb.binding(v[:N], v[N:], ups),
-                         phase_s=tuple(self._phase))
+                         phase_s=tuple(self._phase), prepared_ahead=prep.ahead,
+                         prepare_time_s=prep.time_s)
+
+    def _linearise(self, x0: NDArray, W: NDArray, qref: NDArray, qdref: NDArray,
+                   ups: float) -> tuple[_Linearisation | None, str]:
+        """The QP of a step from ``x0``, about the model rolled out from there under the shifted
+        previous plan (cold: the last command held); None and why if the model leaves its domain.
+
+        Always a trajectory of the model from where the knee is (or is predicted to be), so the
+        QP's data stay of the size of the motion (a linearisation about the previous *linearised*
+        prediction drifts: issue 12, and tracks no better on the bundled walk,
+        docs/controller.md).  May raise RuntimeError (casadi)."""
+        pb = self.problem
+        N = pb.N
+        if self._v is None:
+            Usbar = np.full(N, ups)
+            S0 = np.zeros(pb.ns)
+            lam: dict[str, Any] = {}
+        else:
+            Us = self._v[:N]
+            Usbar = np.concatenate([Us[1:], Us[-1:]])
+            S0 = self._v[N:]
+            lam = {'lam_x0': self._lam_x, 'lam_a0': self._lam_a}
+        data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
+        if data is None and self._v is not None:
+            # the shifted plan drives the model out of its domain: hold the last command
+            Usbar = np.full(N, ups)
+            lam = {}
+            data = self._qp_data(x0, Usbar, W, qref, qdref, ups)
+        if data is None:
+            return None, ('the prediction model leaves its domain (non-finite rollout or '
+                          'linearisation)')
+        H, g, A, b, a, M, Hx, Ax, Mx, Gp, Bp = data
+        return _Linearisation(
+            x0=x0.copy(), p=np.concatenate([qref, qdref, [ups]]), Usbar=Usbar, S0=S0, lam=lam,
+            H=H, g=g, A=A, b=b, a=a, M=M, Hx=Hx, Ax=Ax, Mx=Mx, Gp=Gp, Bp=Bp, w0=W[:, 0].copy(),
+            phase=(self._phase[0], self._phase[1])), ''
 
     def _bind_buffers(self) -> None:
         """Evaluate the trajectory and the condensing through casadi's buffer interface:
@@ -638,13 +805,19 @@ class Mpc:
             self._cond_buf.set_res(i, arr.data)  # type: ignore[call-arg]  # casadi stub: no size argument
         shapes = [cond.size_out(i) for i in range(cond.n_out())]
         self._cond_views = [a.reshape(sh, order='F') for a, sh in zip(self._cond_out, shapes)]
+        self._z1 = np.zeros(self._step1.nnz_in(0))
+        self._x1 = np.zeros(self._step1.nnz_out(0))
+        self._step1_buf, self._step1_run = self._step1.buffer()
+        self._step1_buf.set_arg(0, self._z1.data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        self._step1_buf.set_res(0, self._x1.data)  # type: ignore[call-arg]  # casadi stub: no size argument
 
     def _qp_data(self, x0: NDArray, Usbar: NDArray, W: NDArray, qref: NDArray, qdref: NDArray,
                  ups: float) -> tuple | None:
         """Roll the model out from ``x0`` under the plan ``Usbar`` (scaled), linearise along it
         and condense, in one call each: the QP data in the deviation from the plan (numpy views,
         valid until the next call): H, g, A, b (row offsets), a (the rollout, stacked: the
-        prediction at zero deviation), M (prediction per deviation).  None if the rollout or its
+        prediction at zero deviation), M (prediction per deviation), then the feedback's
+        derivatives (:class:`_Linearisation`): Hx, Ax, Mx, Gp, Bp.  None if the rollout or its
         linearisation is not finite (outside the model's domain)."""
         pb = self.problem
         N, nx = pb.N, pb.nx
@@ -652,10 +825,11 @@ class Mpc:
         z[:nx] = x0
         z[nx:nx + N] = pb.unscale_u(Usbar)
         z[nx + N:] = W.reshape(-1, order='F')
+        self._phase = [0.0, 0.0, 0.0]
         t0 = time.perf_counter()
         self._traj_run()
         t1 = time.perf_counter()
-        self._phase[0] += t1 - t0
+        self._phase[0] = t1 - t0
         if not np.all(np.isfinite(self._T)):
             return None
         P = self._P
@@ -664,11 +838,12 @@ class Mpc:
         P[2 * N + 2] = ups
         P[2 * N + 3:] = Usbar
         self._cond_run()
-        self._phase[1] += time.perf_counter() - t1
-        H, g, A, b, M = self._cond_views
-        if not self._finite(H, g, A, b):
+        self._phase[1] = time.perf_counter() - t1
+        H, g, A, b, M, Hx, Ax, Mx, Gp, Bp = self._cond_views
+        if not self._finite(H, g, A, b, Hx, Ax, Gp, Bp):
             return None
-        return H, g.reshape(-1), A, b.reshape(-1), self._T[:nx * (N + 1)], M
+        return (H, g.reshape(-1), A, b.reshape(-1), self._T[:nx * (N + 1)], M, Hx, Ax, Mx, Gp,
+                Bp)
 
     @staticmethod
     def _finite(*vectors: Any) -> bool:
@@ -698,9 +873,12 @@ class Mpc:
             return 'solution violates its (linearised) constraints'
         return None
 
-    def _fail(self, status: str, t_start: float, u_prev: float) -> MpcResult:
+    def _fail(self, status: str, t_start: float, u_prev: float,
+              prep: _Linearisation | None = None) -> MpcResult:
         return MpcResult(u=u_prev, ok=False, status=status,
-                         solve_time_s=time.perf_counter() - t_start, phase_s=tuple(self._phase))
+                         solve_time_s=time.perf_counter() - t_start, phase_s=tuple(self._phase),
+                         prepared_ahead=prep is not None and prep.ahead,
+                         prepare_time_s=0.0 if prep is None else prep.time_s)
 
 
 class IpoptMpc:

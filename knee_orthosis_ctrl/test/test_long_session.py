@@ -15,6 +15,7 @@ controller steps per mode.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +142,7 @@ def test_stress_walk_with_injected_faults_recovers_within_half_a_second(
         row = loop.step(k, state=state)
         if k == qp_step:
             assert row['solver_ok'] == 0, 'the forced QP failure did not fail'
+            forced()
             faults.append((row['time_s'], row['time_s']))
     t = np.array([r['time_s'] for r in loop.rows])
     faults.append((t[nan_steps[0]], t[nan_steps[-1]]))
@@ -176,21 +178,21 @@ def test_stress_walk_with_injected_faults_recovers_within_half_a_second(
     assert np.median(s['knee_rmse_per_cycle_deg']) <= (0.3 if mode == 'healthy' else 2.0)
 
 
-def _force_qp_failure(ctl) -> object:
-    """Make the next QP fail for real: a qpOASES instance allowed one working-set change,
-    without the warm start (it cannot solve the QP; test_mpc shows it).  The MPC then makes its
-    normal solver afresh (cold start), which is what is under test."""
-    import casadi as ca
+def _force_qp_failure(ctl) -> Callable[[], None]:
+    """Make the next step's QPs fail for real: the MPC's solver becomes a qpOASES instance
+    allowed one working-set change, without the warm start (it cannot solve the QP; test_mpc
+    shows it), also for the step's second attempt (the QP prepared from the measured state,
+    after the one prepared ahead failed).  Returns what gives the MPC its own solver back, made
+    afresh (cold start) at its next step, which is what is under test."""
     mpc = ctl.mpc
-    opts = mpc._solver_options(mpc.params.replace(qp_solver='qpoases', qp_max_iter=1))
-    bad = ca.conic('forced_fail', 'qpoases', {'h': ca.Sparsity.dense(mpc._nv, mpc._nv),
-                                              'a': ca.Sparsity.dense(len(mpc._lo), mpc._nv)},
-                   opts)
-    mpc._solver = bad
-    mpc._cold = False
-    mpc._lam_x = mpc._lam_a = None
-    mpc._v = None
-    return bad
+    own = mpc.params
+    mpc.params = own.replace(qp_solver='qpoases', qp_max_iter=1)
+    mpc.reset()
+
+    def restore() -> None:
+        mpc.params = own
+        mpc._cold = True
+    return restore
 
 
 @pytest.mark.parametrize('mode', ['orthosis', 'assist'])

@@ -11,7 +11,7 @@ from knee_model.params import load_knee_params
 
 from knee_orthosis_ctrl.mpc import IpoptMpc, Mpc
 from knee_orthosis_ctrl.params import load_controller_params
-from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
+from knee_orthosis_ctrl.reference import RecordedReference, ReferenceWindow, RomLimits
 
 
 @pytest.fixture(scope='module')
@@ -193,8 +193,92 @@ def test_daqp_and_qpoases_solve_the_same_qps_to_the_same_move() -> None:
         return r
 
     mpc.solve = both
+    # each step prepared from its measured state (no preparation ahead), as the twin's
+    setup.loop.controller.prepare = lambda t_next: False    # type: ignore[method-assign]
     setup.loop.run(setup.n_steps)
     diff = np.abs(np.diff(np.array(moves), axis=1))
     assert len(moves) == setup.n_steps
     assert float(diff.max()) <= 1e-6, float(diff.max())
     assert {'speed', 'rom'} <= binding, binding
+
+
+def test_a_step_prepared_ahead_solves_the_qp_of_the_measured_state(knee: KneeDynamics) -> None:
+    """RTI's split (``Mpc.prepare`` between two steps, then ``Mpc.solve``): the prepared QP,
+    corrected for the measured state, the reference and the last command, gives the move of a
+    step prepared from the measured state itself.
+
+    * at the predicted state: the same move (to rounding);
+    * for another reference (+0.05 rad, +0.3 rad/s) and last command (0.3 of a step's speed
+      limit) than prepared for: the same move (the QP is affine in both; measured: 0.0 m);
+    * for a measured state off the prediction by ``s`` (flexion ``s`` rad, rate ``10 s``
+      rad/s): the linearisation point differs, so the moves differ, by less than 5 % of a
+      step's speed limit at ``s`` = 0.01 and by at least 20 times less at ``s`` = 0.001
+      (second order; measured 6.7e-5 m and 7.4e-7 m, the limit 5 mm per step)."""
+    params = load_controller_params()
+    ref = sine_reference(params)
+    mpc = Mpc(knee, params)
+    N, dt = params.horizon_steps, params.dt_s
+    x = knee.initial_state(0.5)
+    u = float(knee.input_for_static(0.5)[0])
+    for k in range(30):
+        r = mpc.solve(x, ref.window(ref.time_s[k], N, dt), u_prev=u)
+        assert r.ok and not r.prepared_ahead, r.status
+        u = r.u
+        x_solved, x = x, knee.step(x, u, inputs.zeros(), dt)
+    # the warm start after step 29, restored before each variant (private state: the test
+    # compares two paths from one point)
+    warm = (mpc._v.copy(), mpc._lam_x, mpc._lam_a, mpc._u_last, mpc._z1.copy())
+
+    def move(prepared: bool, x_meas, window, u_sent, prepared_window=None,
+             prepared_u=None) -> float:
+        mpc._v, mpc._lam_x, mpc._lam_a, mpc._u_last = warm[0].copy(), warm[1], warm[2], warm[3]
+        mpc._z1[:] = warm[4]
+        mpc.discard_preparation()
+        if prepared:
+            assert mpc.prepare(prepared_window or window,
+                               u_prev=u_sent if prepared_u is None else prepared_u)
+        r = mpc.solve(x_meas, window, u_prev=u_sent)
+        assert r.ok and r.prepared_ahead == prepared, r.status
+        if prepared:
+            assert r.prepare_time_s > 0.0 and r.phase_s[0] > 0.0
+        return r.u
+
+    x_pred = np.asarray(mpc.problem.F(x_solved, u, inputs.zeros())).reshape(-1)
+    window = ref.window(ref.time_s[30], N, dt)
+    step = knee.du_max * dt
+    assert abs(move(True, x_pred, window, u) - move(False, x_pred, window, u)) < 1e-12
+    other = ReferenceWindow(window.t_s, window.flexion_rad + 0.05,
+                            window.flexion_rate_rad_s + 0.3, window.w)
+    u_other = u - 0.3 * step
+    assert abs(move(True, x_pred, other, u_other, window, u)
+               - move(False, x_pred, other, u_other)) < 1e-12
+    d = np.zeros_like(x_pred)
+    d[mpc.problem.iq], d[mpc.problem.iqd] = 1.0, 10.0
+    err = [abs(move(True, x_pred + s * d, window, u) - move(False, x_pred + s * d, window, u))
+           for s in (1e-2, 1e-3)]
+    assert err[0] < 0.05 * step and err[1] < err[0] / 20, (err, step)
+
+
+def test_a_preparation_is_used_only_by_the_step_it_was_made_for(knee: KneeDynamics) -> None:
+    """The controller prepares each next step (``Controller.prepare``) and its step uses it; a
+    step that comes more than half a period from the prepared time (a late timer), or without a
+    new state measurement (the preparation predicted one), prepares its own from the state it
+    has."""
+    from knee_orthosis_ctrl.closed_loop import Controller
+    params = load_controller_params()
+    ref = sine_reference(params)
+    ctl = Controller(knee, params, reference=ref, u0=float(knee.input_for_static(0.5)[0]))
+    x = knee.initial_state(0.5)
+    dt = params.dt_s
+    used = []
+    for k, late in enumerate([0, 0, 0, 0, 0, 0.6, 0, 0, 0, 0]):
+        t = (k + late) * dt
+        if k != 8:                           # step 8: no new state (the last one is 10 ms old)
+            assert ctl.offer_state(t, {'knee_flexion': (float(x[0]), float(x[1]))})
+        step = ctl.step(t)
+        assert step.result.ok, step.result.status
+        used.append(step.result.prepared_ahead)
+        assert ctl.prepare((k + 1) * dt)
+        x = knee.step(x, step.u, inputs.zeros(), dt)
+    # step 0: nothing prepared yet; step 5: 0.6 of a period late; step 8: no new state
+    assert used == [False, True, True, True, True, False, True, True, False, True]

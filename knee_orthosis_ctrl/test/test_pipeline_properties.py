@@ -59,6 +59,8 @@ def test_every_command_finite_in_stroke_and_rate_limited(controller: Controller,
         if kind in ('state', 'both'):
             controller.offer_state(stamp, {'knee_flexion': (a, b)})
         step = controller.step(t_new)
+        if math.isfinite(t_new):        # the next step prepared between the steps, as the node does
+            controller.prepare(t_new + controller.params.dt_s)
         u = step.u
         SOLVED['steps'] += 1
         SOLVED['mpc'] += step.result.solve_time_s > 0.0
