@@ -545,12 +545,26 @@ class Mpc:
         self.reset()
 
     def _new_solver(self, n_rows: int) -> ca.Function:
-        """A fresh QP solver instance (no hot-start memory)."""
+        """A fresh QP solver instance (no hot-start memory), evaluated through casadi's buffer
+        interface: its inputs and outputs live in numpy arrays (``_qp_in``, ``_qp_out`` by
+        name), H and A are the condensing's own output arrays (no copy).  A call with numpy
+        arguments converts each to a DM and back: 350 us of a 33 us DAQP solve here."""
         with _quiet_stdout():        # qpOASES prints its licence banner when it is loaded
-            return ca.conic('rti_qp', self.params.qp_solver,
-                            {'h': ca.Sparsity.dense(self._nv, self._nv),
-                             'a': ca.Sparsity.dense(n_rows, self._nv)},
-                            self._solver_options(self.params))
+            solver = ca.conic('rti_qp', self.params.qp_solver,
+                              {'h': ca.Sparsity.dense(self._nv, self._nv),
+                               'a': ca.Sparsity.dense(n_rows, self._nv)},
+                              self._solver_options(self.params))
+        self._qp_in = {name: np.zeros(solver.nnz_in(i)) for i, name in enumerate(solver.name_in())}
+        self._qp_in['h'] = self._cond_out[0]           # H, column-major (densified)
+        self._qp_in['a'] = self._cond_out[2]           # A, column-major (densified)
+        self._qp_out = {name: np.zeros(solver.nnz_out(i))
+                        for i, name in enumerate(solver.name_out())}
+        self._qp_buf, self._qp_run = solver.buffer()
+        for i, name in enumerate(solver.name_in()):
+            self._qp_buf.set_arg(i, self._qp_in[name].data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        for i, name in enumerate(solver.name_out()):
+            self._qp_buf.set_res(i, self._qp_out[name].data)  # type: ignore[call-arg]  # casadi stub: no size argument
+        return solver
 
     @staticmethod
     def _solver_options(params: ControllerParams) -> dict[str, Any]:
@@ -678,7 +692,7 @@ class Mpc:
         caller decides what a failure means)."""
         pb = self.problem
         N = pb.N
-        H, A = prep.H, prep.A
+        A = prep.A       # H and A: the condensing's output arrays, which the QP solver reads
         if prep.ahead:
             # the prepared QP, corrected to first order for the measured state's deviation from
             # the predicted one, and for the reference and last command (exact: the QP is affine
@@ -702,18 +716,23 @@ class Mpc:
             self._solver = self._new_solver(len(self._lo))
             self.solver_restarts += 1
             self._cold = False
-        dv0 = np.clip(np.concatenate([np.zeros(N), prep.S0]), lbx, ubx)
+        qi, qo = self._qp_in, self._qp_out
+        qi['g'][:] = g
+        qi['lba'][:], qi['uba'][:] = lba, uba
+        qi['lbx'][:], qi['ubx'][:] = lbx, ubx
+        qi['x0'][:] = np.clip(np.concatenate([np.zeros(N), prep.S0]), lbx, ubx)
+        qi['lam_x0'][:] = prep.lam.get('lam_x0', 0.0)
+        qi['lam_a0'][:] = prep.lam.get('lam_a0', 0.0)
         t_qp = time.perf_counter()
         try:
-            sol = self._solver(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=dv0,
-                               **prep.lam)
+            self._qp_run()
             self._phase[2] += time.perf_counter() - t_qp
         except RuntimeError as exc:
             self._cold = True         # no hot-start memory of a failed QP
             return f'QP solver error: {str(exc).splitlines()[0]}'
-        stats = self._solver.stats()
+        stats = self._qp_buf.stats()
         status = str(stats.get('return_status', 'unknown'))
-        dv = np.asarray(sol['x']).reshape(-1)
+        dv = qo['x'].copy()
         v = vbar + dv
         problem: str | None = None
         if not stats.get('success', False):
@@ -731,8 +750,8 @@ class Mpc:
         # used now (a late step is not a failed one: starting the next cold would make it slower
         # and the next late too, a cascade seen on the real-time graph)
         self._v = v
-        self._lam_x = sol['lam_x']
-        self._lam_a = sol['lam_a']
+        self._lam_x = qo['lam_x'].copy()
+        self._lam_a = qo['lam_a'].copy()
         nx = pb.nx
         self._z1[:nx] = x0                            # where prepare predicts the next step from
         self._z1[nx + 1:] = prep.w0
