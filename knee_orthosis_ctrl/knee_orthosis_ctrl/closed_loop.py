@@ -185,6 +185,7 @@ class Controller:
         self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
         self._prepared_t: float | None = None      # the time the MPC's next step is prepared for
         self._solved_state_t: float | None = None  # the stamp of the state the last step used
+        self._state_stamp: float | None = None     # the plant's time of the measured state
 
     def warm_up(self, steps: int = 30) -> None:
         """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
@@ -216,6 +217,7 @@ class Controller:
         self._last_command = None
         self._prepared_t = None
         self._solved_state_t = None
+        self._state_stamp = None
         self.mpc.reset()
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -231,8 +233,12 @@ class Controller:
         return ok
 
     def offer_state(self, t: float, knee: dict[str, tuple[float, float]],
-                    orthosis: dict[str, tuple[float, float]] | None = None) -> bool:
-        """A state measurement (joint-state rows); False if incomplete, non-finite or reordered."""
+                    orthosis: dict[str, tuple[float, float]] | None = None,
+                    stamp_s: float | None = None) -> bool:
+        """A state measurement (joint-state rows) received at ``t``, of the knee at
+        ``stamp_s`` (the plant's time of the state; default ``t``); False if incomplete,
+        non-finite or reordered.  A step after ``stamp_s`` brings the state to its own time
+        with the model (:meth:`step`)."""
         if not math.isfinite(t) or (self._state_t is not None and t <= self._state_t):
             return False
         try:
@@ -241,8 +247,10 @@ class Controller:
             return False
         if not np.all(np.isfinite(x)):
             return False
+        stamp = t if stamp_s is None or not math.isfinite(stamp_s) else min(float(stamp_s), t)
         self._x = x
         self._state_t = t
+        self._state_stamp = stamp
         return True
 
     @property
@@ -295,7 +303,15 @@ class Controller:
             result = MpcResult(u=sup.last_command, ok=False, status=reason, solve_time_s=0.0)
         else:
             assert window is not None and self._x is not None      # no reason: both are there
-            result = self.mpc.solve(self._x, window, u_prev=sup.last_command)
+            x = self._x
+            stamp = self._state_stamp
+            age = 0.0 if stamp is None else t - stamp
+            if age > 0.0:
+                # delay compensation: the state is of the knee ``age`` s ago (the real-time graph:
+                # the plant's and the controller's timers are not in step, up to a period); the
+                # model brings it to now under the command the plant has been applying
+                x = self.mpc.predict(x, sup.last_command, window.w[0], age)
+            result = self.mpc.solve(x, window, u_prev=sup.last_command)
             self._solved_state_t = self._state_t
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)

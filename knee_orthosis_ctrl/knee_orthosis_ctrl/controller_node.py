@@ -316,7 +316,12 @@ class ControllerNode(Node):
                     if fits_orthosis(self.mode) and (self._state_stamp.get(KNEE_TOPIC) !=
                                                     self._state_stamp.get(ORTHOSIS_TOPIC)):
                         return          # the other half of this tick's state is still coming
-                if not self.controller.offer_state(now, self._knee, self._orthosis):
+                # the plant's time of the state (both halves are stamped alike by the model
+                # node): the controller brings the state from there to its step's time
+                topics = (KNEE_TOPIC, ORTHOSIS_TOPIC) if fits_orthosis(self.mode) else (KNEE_TOPIC,)
+                stamp = min(self._state_stamp.get(k, raw) for k in topics)
+                if not self.controller.offer_state(now, self._knee, self._orthosis,
+                                                   stamp_s=stamp):
                     self._reject(f'{topic}: state incomplete or not finite')
                     return
                 if not self._started:

@@ -440,11 +440,19 @@ class Mpc:
             X_list.append(xk)
         T_out = ca.vertcat(*X_list, *(Y_list or [ca.MX(0, 1)]), *L_list)
         traj = ca.Function(f'knee_mpc_traj_{nx}x{nc}x{N}s{stride}l{ls}', [zin], [T_out])
-        # --- one step of the model from the measured state under the command sent: where the
-        # next step is prepared from (:meth:`prepare`)
-        z1 = ca.SX.sym('z1', nx + 1 + nw)
-        step1 = ca.Function(f'knee_mpc_step_{nx}x{nw}', [z1],
-                            [pb.F(z1[:nx], z1[nx], z1[nx + 1:])])
+        # --- the model advanced by h (<= dt) from a state under a command, RK4 as F
+        # (``integrator_substeps`` steps): where the next step is prepared from (:meth:`prepare`,
+        # h = dt), and a measured state brought to the step's time (:meth:`predict`)
+        z1 = ca.SX.sym('z1', nx + 1 + nw + 1)
+        x1, u1, w1 = z1[:nx], z1[nx], z1[nx + 1:nx + 1 + nw]
+        h1 = z1[nx + 1 + nw] / params.integrator_substeps
+        for _ in range(params.integrator_substeps):
+            k1 = pb.f(x1, u1, w1)
+            k2 = pb.f(x1 + h1 / 2 * k1, u1, w1)
+            k3 = pb.f(x1 + h1 / 2 * k2, u1, w1)
+            k4 = pb.f(x1 + h1 * k3, u1, w1)
+            x1 = x1 + h1 / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        step1 = ca.Function(f'knee_mpc_advance_{nx}x{nw}s{params.integrator_substeps}', [z1], [x1])
         # --- condensing: x_k = Xbar_k + M_k [dv; dx0], dv = [dUs (N), slacks (ns)], dx0 = the
         # measured state's deviation from the state the rollout started at (zero unless the step
         # was prepared ahead, :meth:`prepare`).  M_0 = [0 | I];
@@ -593,6 +601,29 @@ class Mpc:
         self._z1[:] = np.nan         # the last solved step's [x0, u (set by prepare), w0]
         self._prep: _Linearisation | None = None
 
+    def predict(self, x: ArrayLike, u: float, w: ArrayLike, h_s: float) -> NDArray[np.float64]:
+        """The prediction model's state ``h_s`` seconds after ``x`` under the command ``u`` and
+        the exogenous input ``w`` held (RK4 as the prediction, in steps of at most one period):
+        a measured state brought to the time of the step that uses it (the controller's delay
+        compensation).  ``x`` itself for ``h_s`` <= 0."""
+        pb = self.problem
+        xk = np.asarray(x, float).reshape(-1).copy()
+        n = max(0, math.ceil(h_s / pb.dt - 1e-9))
+        if n == 0:
+            return xk
+        nx, nw = pb.nx, pb.nw
+        z = self._z1
+        kept = z.copy()              # prepare's inputs (the last solved step's state and input)
+        z[nx] = u
+        z[nx + 1:nx + 1 + nw] = np.asarray(w, float).reshape(-1)
+        z[-1] = h_s / n
+        for _ in range(n):
+            z[:nx] = xk
+            self._step1_run()
+            xk = self._x1.copy()
+        z[:] = kept
+        return xk
+
     def discard_preparation(self) -> None:
         """Forget a step prepared ahead (:meth:`prepare`): the next :meth:`solve` prepares its own
         from the measured state (the caller's next step is not the one it was prepared for)."""
@@ -621,6 +652,7 @@ class Mpc:
         u_prev = pb.clamp_u_prev(u_prev, self._u_last if self._u_last is not None else pb.u_mid)
         ups = float(pb.scale_u(u_prev))
         self._z1[pb.nx] = u_prev
+        self._z1[-1] = pb.dt
         self._step1_run()
         x_pred = self._x1.copy()
         if not (np.all(np.isfinite(x_pred)) and np.all(np.isfinite(W))
@@ -754,7 +786,7 @@ class Mpc:
         self._lam_a = qo['lam_a'].copy()
         nx = pb.nx
         self._z1[:nx] = x0                            # where prepare predicts the next step from
-        self._z1[nx + 1:] = prep.w0
+        self._z1[nx + 1:nx + 1 + pb.nw] = prep.w0
         elapsed = time.perf_counter() - t_start
         if self.enforce_timeout and elapsed > self.params.solve_timeout_s:
             return self._fail(f'timeout ({elapsed * 1e3:.2f} ms > '

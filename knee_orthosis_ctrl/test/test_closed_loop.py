@@ -212,3 +212,45 @@ def test_a_moving_start_keeps_the_orthosis_configuration() -> None:
     o_rest, o_moving = m.outputs(rest, u, inputs.zeros()), m.outputs(moving, u, inputs.zeros())
     for k in ('shank_strap_force_n', 'thigh_strap_force_n'):
         assert abs(o_moving[k] - o_rest[k]) <= 5.0, (k, o_rest[k], o_moving[k])
+
+
+def _tracking_with_old_states(stamped: bool | None) -> float:
+    """Orthosis RMSE (deg, from step 100 on) of the bundled walk's closed loop when every state
+    reaches the controller one period late, as the real-time graph can deliver it (the plant's
+    and the controller's timers are not in step): ``stamped`` True: with the plant's time of the
+    state (the controller brings it to its step's time); False: stamped as if current; None:
+    states on time (the lock-step run)."""
+    from knee_orthosis_ctrl.closed_loop import build_loop
+    setup = build_loop('orthosis', _default_input(), 'left')
+    loop, ctl = setup.loop, setup.loop.controller
+    dt = setup.params.dt_s
+    if stamped is not None:
+        rows_now = loop.state_rows
+        offer = ctl.offer_state
+        held: list = []
+
+        def one_period_old():
+            held.append(rows_now())
+            return held[-2] if len(held) > 1 else held[-1]
+
+        def offer_old(t, knee, orthosis=None, stamp_s=None):
+            return offer(t, knee, orthosis, stamp_s=t - dt if stamped else None)
+        loop.state_rows = one_period_old          # type: ignore[method-assign]
+        ctl.offer_state = offer_old               # type: ignore[method-assign]
+    loop.run(setup.n_steps)
+    err = np.array([r['knee_error_deg'] for r in loop.rows])[100:]
+    assert all(r['solver_ok'] == 1 for r in loop.rows)
+    return float(np.sqrt(np.mean(err ** 2)))
+
+
+def test_the_controller_brings_an_old_state_to_its_step_time() -> None:
+    """Delay compensation: a state one period old, stamped with its plant time, is advanced by
+    the prediction model under the command the plant applied, so the loop tracks nearly as with
+    states on time; taken as current, the same states cost the tracking.  Measured, orthosis,
+    bundled walk: on time 1.20 deg, old and stamped 1.33 deg, old taken as current 4.20 deg
+    (healthy: 0.10, 0.22, 1.81 deg)."""
+    on_time = _tracking_with_old_states(None)
+    compensated = _tracking_with_old_states(True)
+    uncompensated = _tracking_with_old_states(False)
+    assert compensated <= on_time + 0.3, (on_time, compensated)
+    assert uncompensated >= 2.5 * compensated, (compensated, uncompensated)
