@@ -47,7 +47,8 @@ from knee_model.plant import MODES, fits_orthosis, mode_model
 
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
 from knee_orthosis_ctrl.params import ControllerParams, load_controller_params
-from knee_orthosis_ctrl.reference import LiveReference, RecordedReference, RomLimits
+from knee_orthosis_ctrl.reference import (LiveReference, RecordedReference, ReferenceWindow,
+                                          RomLimits)
 from knee_orthosis_ctrl.run_summary import (COLUMNS, TIMESERIES, Column, summarise,
                                             timeseries_columns)
 from knee_orthosis_ctrl.supervisor import (Supervisor, SupervisorEvent, SupervisorLimits,
@@ -192,7 +193,6 @@ class Controller:
         the compiled code, the QP solver and their buffers are paged in and allocated before the
         first real step, so a real-time node does not miss its first deadlines (issue 12).  The
         supervisor is not touched."""
-        from knee_orthosis_ctrl.reference import ReferenceWindow
         p = self.params
         q = float(self.rom.clamp(p.safe_flexion_rad))
         x = np.asarray(self.model.initial_state(q), float)
@@ -277,13 +277,9 @@ class Controller:
         reason = ''
         u_prev = float(sup.last_command)
         result: MpcResult
+        window = self._window(t)
         if self.recorded is not None:
-            window = self.recorded.window(t, p.horizon_steps, p.dt_s)
             sup.note_input(t)
-        elif self.live.has_sample:
-            window = self.live.window(t, p.horizon_steps, p.dt_s)
-        else:
-            window = None
         state_age = math.inf if self._state_t is None else t - self._state_t
         if window is None:
             reason = 'no reference received yet'
@@ -330,17 +326,22 @@ class Controller:
         False if nothing could be prepared (no warm start, no reference): that step prepares
         its own."""
         self._prepared_t = None
-        p = self.params
-        if self.recorded is not None:
-            window = self.recorded.window(t_next, p.horizon_steps, p.dt_s)
-        elif self.live.has_sample:
-            window = self.live.window(t_next, p.horizon_steps, p.dt_s)
-        else:
-            return False
-        if not self.mpc.prepare(window, u_prev=float(self.supervisor.last_command)):
+        window = self._window(t_next)
+        if window is None or not self.mpc.prepare(window,
+                                                  u_prev=float(self.supervisor.last_command)):
             return False
         self._prepared_t = t_next
         return True
+
+    def _window(self, t: float) -> ReferenceWindow | None:
+        """The reference over the horizon from ``t``: the recording's preview, else the live
+        stream's (None before its first sample)."""
+        p = self.params
+        if self.recorded is not None:
+            return self.recorded.window(t, p.horizon_steps, p.dt_s)
+        if self.live.has_sample:
+            return self.live.window(t, p.horizon_steps, p.dt_s)
+        return None
 
 
 @dataclass

@@ -146,11 +146,9 @@ def _model_attr(model: Any, name: str) -> float:
     return value
 
 
-def discretise(f: ca.Function, dt: float, substeps: int) -> ca.Function:
-    """RK4 map ``(x, u, w) -> x(t + dt)`` with ``substeps`` steps, ``u`` and ``w`` held."""
-    x = ca.MX.sym('x', f.size1_in(0))
-    u = ca.MX.sym('u', f.size1_in(1))
-    w = ca.MX.sym('w', f.size1_in(2))
+def rk4(f: ca.Function, x: Any, u: Any, w: Any, dt: Any, substeps: int) -> Any:
+    """``x`` advanced by ``dt`` (a number or a casadi symbol) with ``substeps`` RK4 steps of
+    ``f(x, u, w)``, ``u`` and ``w`` held (a casadi expression)."""
     h = dt / substeps
     xk = x
     for _ in range(substeps):
@@ -159,7 +157,16 @@ def discretise(f: ca.Function, dt: float, substeps: int) -> ca.Function:
         k3 = f(xk + h / 2 * k2, u, w)
         k4 = f(xk + h * k3, u, w)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function('F', [x, u, w], [xk], ['x', 'u', 'w'], ['x_next'])
+    return xk
+
+
+def discretise(f: ca.Function, dt: float, substeps: int) -> ca.Function:
+    """RK4 map ``(x, u, w) -> x(t + dt)`` with ``substeps`` steps, ``u`` and ``w`` held."""
+    x = ca.MX.sym('x', f.size1_in(0))
+    u = ca.MX.sym('u', f.size1_in(1))
+    w = ca.MX.sym('w', f.size1_in(2))
+    return ca.Function('F', [x, u, w], [rk4(f, x, u, w, dt, substeps)], ['x', 'u', 'w'],
+                       ['x_next'])
 
 
 #: model outputs the MPC bounds when the model does not list its own ``constraint_output_bounds``:
@@ -444,14 +451,8 @@ class Mpc:
         # (``integrator_substeps`` steps): where the next step is prepared from (:meth:`prepare`,
         # h = dt), and a measured state brought to the step's time (:meth:`predict`)
         z1 = ca.SX.sym('z1', nx + 1 + nw + 1)
-        x1, u1, w1 = z1[:nx], z1[nx], z1[nx + 1:nx + 1 + nw]
-        h1 = z1[nx + 1 + nw] / params.integrator_substeps
-        for _ in range(params.integrator_substeps):
-            k1 = pb.f(x1, u1, w1)
-            k2 = pb.f(x1 + h1 / 2 * k1, u1, w1)
-            k3 = pb.f(x1 + h1 / 2 * k2, u1, w1)
-            k4 = pb.f(x1 + h1 * k3, u1, w1)
-            x1 = x1 + h1 / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x1 = rk4(pb.f, z1[:nx], z1[nx], z1[nx + 1:nx + 1 + nw], z1[nx + 1 + nw],
+                 params.integrator_substeps)
         step1 = ca.Function(f'knee_mpc_advance_{nx}x{nw}s{params.integrator_substeps}', [z1], [x1])
         # --- condensing: x_k = Xbar_k + M_k [dv; dx0], dv = [dUs (N), slacks (ns)], dx0 = the
         # measured state's deviation from the state the rollout started at (zero unless the step
