@@ -18,11 +18,12 @@ from collections.abc import Mapping, Sequence
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from knee_bringup.graph import CONTRACT_TOPICS, NodeSpec
+from knee_model.spin import make_executor, spin
 
 
 def _message_class(msgtype: str) -> type:
@@ -36,6 +37,8 @@ UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: how long an endpoint may stay without a node name before it counts as a stranger, s (a run
 #: node busy loading a long recording announces its name seconds after its endpoints).
 UNNAMED_GRACE_S = 5.0
+#: longest the monitor's spin waits for an event (s): how soon :meth:`GraphMonitor.close` ends it
+MONITOR_SLICE_S = 0.05
 
 
 class GraphMonitor:
@@ -64,14 +67,15 @@ class GraphMonitor:
             callback = self._on_measurement if topic == measurement_topic else self._on_other
             self._subs.append(self.node.create_subscription(
                 _message_class(msgtype), topic, callback, qos, raw=True))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.executor = make_executor(self.node)
+        self._closing = False
         self._thread = threading.Thread(target=self._spin, daemon=True, name='graph-monitor')
         self._thread.start()
 
     def _spin(self) -> None:
         try:
-            self.executor.spin()
+            spin(self.node, until=lambda: self._closing, executor=self.executor,
+                 slice_s=MONITOR_SLICE_S)
         except ExternalShutdownException:
             pass
 
@@ -141,10 +145,11 @@ class GraphMonitor:
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
+        self._closing = True
+        self._thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
 
 
 def domain_is_silent(domain_id: int, wait_s: float = 0.6) -> bool:
@@ -155,8 +160,7 @@ def domain_is_silent(domain_id: int, wait_s: float = 0.6) -> bool:
                signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = Node('knee_domain_probe', context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+        executor = make_executor(node)
         end = time.monotonic() + wait_s
         others: list[tuple[str, str]] = []
         while time.monotonic() < end:

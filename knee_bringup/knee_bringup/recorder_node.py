@@ -44,12 +44,13 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from knee_bringup.graph import CONTRACT_TOPICS
+from knee_model.spin import spin
 from knee_bringup.recorder import (
     DEFAULT_STORAGE_ID,
     STORAGE_IDS,
@@ -196,10 +197,7 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = RecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        executor = spin(node, until=lambda: bool(stop))
         before = node.recorder.message_count
         idle_since = time.monotonic()
         deadline = idle_since + DRAIN_MAX_S

@@ -25,6 +25,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from knee_model.spin import spin
 from knee_bringup.markers import (KNEE_STATE_TOPIC, MARKER_TOPIC, ORTHOSIS_STATE_TOPIC,
                                   ModelSceneBuilder, joint_positions, scene_markers)
 
@@ -122,7 +123,7 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = VisualizerNode()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:

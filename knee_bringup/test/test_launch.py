@@ -416,3 +416,28 @@ def test_replay_waits_for_the_vicon_subscribers_that_exist(tmp_path, measurement
     assert vicon_subscribers == (3 if measurement == 'vicon' else 2)
     assert mocap.parameters['wait_for_subscribers'] == vicon_subscribers + monitor
     assert mocap.parameters['lockstep'] is True and mocap.parameters['fast'] is True
+
+
+def test_realtime_orthosis_graph_takes_each_state_whole(tmp_path: Path) -> None:
+    """``knee launch --mode orthosis --realtime``: the model node publishes each tick's state in
+    two halves (/knee/joint_states, /orthosis/joint_states, stamped alike); the controller takes
+    it once both have come.  It used to take the first half at once and refuse the second as
+    reordered (the node's clock had not moved between them), so every step solved from this
+    tick's knee and the last tick's orthosis, with a 'dropped message' warning every 2 s.  Now no
+    state is dropped, and the steps use their preparation (one made from each new state)."""
+    from knee_bringup.bagutil import _status_values, read_messages
+    from knee_bringup.recorder import jazzy_typestore
+    out = tmp_path / 'run'
+    res = subprocess.run([PY, '-m', 'knee_bringup.cli', 'launch', '--mode', 'orthosis',
+                          '--realtime', '--out', str(out)], capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path, env=dict(os.environ, PYTHONUNBUFFERED='1'))
+    log = res.stdout + res.stderr
+    assert res.returncode == 0, log[-3000:]
+    assert 'dropped message' not in log, log[-3000:]
+    store = jazzy_typestore()
+    ahead = [_status_values(store.deserialize_cdr(m.data, m.msgtype)).get('prepared_ahead')
+             for m in read_messages(out / 'bag', topics={'/knee/controller_status'})]
+    # 2.9 s at 100 Hz; on a loaded machine a late timer tick prepares its own step (measured
+    # on an idle machine: 270 of 289 steps, 93 %, prepared ahead)
+    assert len(ahead) >= 0.6 * 293
+    assert ahead.count('1') >= 0.5 * len(ahead), ahead

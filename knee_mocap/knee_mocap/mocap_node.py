@@ -713,12 +713,13 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.exceptions import ParameterException
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException
+    from knee_model.spin import spin
 
     rclpy.init(args=args)
     node = None
     try:
         node = make_node_class()()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:

@@ -185,8 +185,10 @@ class Controller:
         self._x: np.ndarray | None = None
         self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
         self._prepared_t: float | None = None      # the time the MPC's next step is prepared for
-        self._solved_state_t: float | None = None  # the stamp of the state the last step used
-        self._state_stamp: float | None = None     # the plant's time of the measured state
+        self._state_seq = 0                        # state measurements accepted so far
+        self._solved_seq = 0                       # ... when the last step solved
+        self._state_plant_t: float | None = None   # the plant's time of the measured state
+        self._state_stamp: float | None = None     # ... no later than the time it was received
 
     def warm_up(self, steps: int = 30) -> None:
         """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
@@ -216,8 +218,8 @@ class Controller:
         self._x = None
         self._last_command = None
         self._prepared_t = None
-        self._solved_state_t = None
-        self._state_stamp = None
+        self._state_seq = self._solved_seq = 0
+        self._state_plant_t = self._state_stamp = None
         self.mpc.reset()
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -237,9 +239,15 @@ class Controller:
                     stamp_s: float | None = None) -> bool:
         """A state measurement (joint-state rows) received at ``t``, of the knee at
         ``stamp_s`` (the plant's time of the state; default ``t``); False if incomplete,
-        non-finite or reordered.  A step after ``stamp_s`` brings the state to its own time
-        with the model (:meth:`step`)."""
-        if not math.isfinite(t) or (self._state_t is not None and t <= self._state_t):
+        non-finite or reordered (received before the last one, or of a plant time not after
+        its).  A step after ``stamp_s`` brings the state to its own time with the model
+        (:meth:`step`).  Two states may be received at one ``t``: on a simulated clock the node's
+        time stands still between two ``/clock`` ticks, and a plant that fell behind publishes
+        two ticks' states within one."""
+        if not math.isfinite(t) or (self._state_t is not None and t < self._state_t):
+            return False
+        plant_t = t if stamp_s is None or not math.isfinite(stamp_s) else float(stamp_s)
+        if self._state_plant_t is not None and plant_t <= self._state_plant_t:
             return False
         try:
             x = self.state.assemble(t, knee, orthosis)
@@ -247,10 +255,13 @@ class Controller:
             return False
         if not np.all(np.isfinite(x)):
             return False
-        stamp = t if stamp_s is None or not math.isfinite(stamp_s) else min(float(stamp_s), t)
         self._x = x
         self._state_t = t
-        self._state_stamp = stamp
+        self._state_plant_t = plant_t
+        # a plant whose clock is ahead of the controller's (each node follows /clock on its
+        # own): the state counts as of now
+        self._state_stamp = min(plant_t, t)
+        self._state_seq += 1
         return True
 
     @property
@@ -289,7 +300,7 @@ class Controller:
             reason = f'state measurement stale (none for more than {p.stale_timeout_s} s)'
         prepared_t, self._prepared_t = self._prepared_t, None
         if (prepared_t is None or abs(t - prepared_t) > 0.5 * p.dt_s
-                or self._state_t == self._solved_state_t):
+                or self._state_seq == self._solved_seq):
             # prepared for another step, or for a measurement that did not come (the state is
             # the one the last step used: the preparation's prediction moved on, the knee's
             # measurement did not): this step prepares its own from the state it has
@@ -308,7 +319,7 @@ class Controller:
                 # model brings it to now under the command the plant has been applying
                 x = self.mpc.predict(x, sup.last_command, window.w[0], age)
             result = self.mpc.solve(x, window, u_prev=sup.last_command)
-            self._solved_state_t = self._state_t
+            self._solved_seq = self._state_seq
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)
         ref = float(window.flexion_rad[0]) if window is not None else math.nan

@@ -48,6 +48,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from knee_model.plant import COMMAND_TOPIC, fits_orthosis
+from knee_model.spin import spin
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
                                             initial_set_point, next_step_time,
                                             stamp_time_s)
@@ -310,18 +311,17 @@ class ControllerNode(Node):
             with self._lock:
                 if self.controller is None:
                     return
-                now = self._now()
-                if self.lockstep:       # the plant's time: states of one tick share a stamp
-                    now = raw
-                    if fits_orthosis(self.mode) and (self._state_stamp.get(KNEE_TOPIC) !=
-                                                    self._state_stamp.get(ORTHOSIS_TOPIC)):
-                        return          # the other half of this tick's state is still coming
-                # the plant's time of the state (both halves are stamped alike by the model
-                # node): the controller brings the state from there to its step's time
-                topics = (KNEE_TOPIC, ORTHOSIS_TOPIC) if fits_orthosis(self.mode) else (KNEE_TOPIC,)
-                stamp = min(self._state_stamp.get(k, raw) for k in topics)
+                now = raw if self.lockstep else self._now()    # lock-step: the plant's time
+                if fits_orthosis(self.mode) and (self._state_stamp.get(KNEE_TOPIC) !=
+                                                self._state_stamp.get(ORTHOSIS_TOPIC)):
+                    # the model node stamps both halves of a tick's state alike: the other
+                    # half is still coming (offered now, the state would pair this tick's knee
+                    # with the last tick's orthosis, and the other half would be refused)
+                    return
+                # the plant's time of the state: the controller brings the state from there to
+                # its step's time
                 if not self.controller.offer_state(now, self._knee, self._orthosis,
-                                                   stamp_s=stamp):
+                                                   stamp_s=raw):
                     self._reject(f'{topic}: state incomplete or not finite')
                     return
                 if not self._started:
@@ -411,7 +411,7 @@ def main(args: list[str] | None = None) -> None:
     bad = ''
     try:
         node = ControllerNode()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:

@@ -282,3 +282,35 @@ def test_a_preparation_is_used_only_by_the_step_it_was_made_for(knee: KneeDynami
         x = knee.step(x, step.u, inputs.zeros(), dt)
     # step 0: nothing prepared yet; step 5: 0.6 of a period late; step 8: no new state
     assert used == [False, True, True, True, True, False, True, True, False, True]
+
+
+def test_states_are_ordered_by_the_plants_time(knee: KneeDynamics) -> None:
+    """``Controller.offer_state``: on a simulated clock the node's time stands still between two
+    ``/clock`` ticks, so two states can be received at one time, and a plant that follows the
+    clock on its own can stamp a state ahead of the controller's time.  A state counts as new
+    when its plant time is after the last one's (each is accepted, and a step after it solves
+    with it); received earlier, or of a plant time not after the last, it is refused (reordered)
+    and the last stays."""
+    from knee_orthosis_ctrl.closed_loop import Controller
+    params = load_controller_params()
+    dt = params.dt_s
+    ctl = Controller(knee, params, reference=sine_reference(params),
+                     u0=float(knee.input_for_static(0.5)[0]))
+    row = {'knee_flexion': (0.5, 0.0)}
+    assert ctl.offer_state(1.0, row, stamp_s=1.0 - dt)
+    assert ctl.offer_state(1.0, row, stamp_s=1.0)           # the next tick's, received alike
+    assert not ctl.offer_state(1.0, row, stamp_s=1.0)       # the same state again
+    assert not ctl.offer_state(1.0, row, stamp_s=1.0 - dt)  # an older one
+    assert not ctl.offer_state(1.0 - dt, row, stamp_s=2.0)  # received before the last
+    assert ctl.offer_state(1.0, row, stamp_s=1.0 + dt)      # the plant's clock is ahead
+    # its age counts from now, not from the future: a step at 1.0 uses it as it is
+    step = ctl.step(1.0)
+    assert step.result.ok and not step.result.prepared_ahead
+    assert ctl.prepare(1.0 + dt)
+    # the plant's next state is after the last one's plant time: new, so the step uses the
+    # preparation; without it the step would have no new state and prepare its own
+    assert ctl.offer_state(1.0 + dt, row, stamp_s=1.0 + 2 * dt)
+    assert ctl.step(1.0 + dt).result.prepared_ahead
+    assert ctl.prepare(1.0 + 2 * dt)
+    assert not ctl.offer_state(1.0 + 2 * dt, row, stamp_s=1.0 + 2 * dt)
+    assert not ctl.step(1.0 + 2 * dt).result.prepared_ahead
