@@ -28,6 +28,12 @@ Memory
     and once more at the end of the walk, before the graph is stopped.  Target: the growth from the
     sample at 1 minute to the end <= 5 % for every node.
 
+CPU
+    Each process's CPU time (``/proc/<pid>/stat``: user + system) at the same samples: the
+    report gives what each node, and the launcher (its graph monitor takes every topic), used of
+    one core over the replay.  A graph that needs more than the machine's cores makes the
+    controller's steps wait for one.
+
 Frames and the controller
     From the run directory ``knee launch`` writes: the mocap node's ``end of recording: N frames
     published`` line, the bag's message counts (:func:`knee_bringup.bagutil.check_bag`), the
@@ -105,6 +111,26 @@ def _descendants_proc(pid: int) -> list[int]:
         kids = [c for c, pp in parent.items() if pp == p]
         out += kids
         todo += kids
+    return out
+
+
+def node_cpu_s(launcher_pid: int) -> dict[str, float]:
+    """CPU time (user + system, s) of each node process under the launcher, by its
+    ``__node:=`` argument, and of the launcher itself (``launch``: its graph monitor)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf('SC_CLK_TCK')
+    for pid in [launcher_pid] + _descendants_proc(launcher_pid):
+        try:
+            argv = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace').split('\0')
+            fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        cpu = (int(fields[11]) + int(fields[12])) / tick       # utime, stime
+        if pid == launcher_pid:
+            out['launch'] = cpu
+        for name, key in NODES.items():
+            if f'__node:={name}' in argv:
+                out[key] = out.get(key, 0.0) + cpu
     return out
 
 
@@ -229,7 +255,7 @@ def soak(args: argparse.Namespace, work: Path) -> int:
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env, cwd=str(work), start_new_session=True)
     out = LaunchOutput(proc, work / 'launch.log')
-    samples: list[tuple[float, dict[str, float]]] = []
+    samples: list[tuple[float, dict[str, float], dict[str, float]]] = []
     every_minute = max(1, int(round(60.0 / args.interval)))
     try:
         while not out.replaying.wait(0.5):
@@ -242,7 +268,8 @@ def soak(args: argparse.Namespace, work: Path) -> int:
                 ended = out.ended.wait(max(0.0, t0 + k * args.interval - time.monotonic()))
                 if proc.poll() is not None:
                     break
-                samples.append((time.monotonic() - t0, node_rss(proc.pid)))
+                samples.append((time.monotonic() - t0, node_rss(proc.pid),
+                                node_cpu_s(proc.pid)))
                 if ended:
                     break
                 if k % every_minute == 0:
@@ -369,6 +396,16 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
         for key in NODES.values():
             print(f'      {key:<11} ' + ' '.join(
                 f'{samples[i][1].get(key, math.nan) / MIB:.1f}' for i in shown), flush=True)
+        # CPU: what each process needs of the 2 cores over the replay (a graph that needs more
+        # than the machine has delays the controller's steps)
+        span = times[-1] - times[0]
+        if span > 0:
+            use = {k: (samples[-1][2].get(k, math.nan) - samples[0][2].get(k, math.nan)) / span
+                   * 100.0 for k in list(NODES.values()) + ['launch']}
+            total = sum(v for v in use.values() if math.isfinite(v))
+            print(f'CPU over the replay [% of one core; the machine has {os.cpu_count()}]: '
+                  + ', '.join(f'{k} {v:.0f}' for k, v in use.items()) + f'; total {total:.0f}',
+                  flush=True)
     else:
         print('    no samples (the replay did not start)', flush=True)
         targets.append(('RSS sampled', False))

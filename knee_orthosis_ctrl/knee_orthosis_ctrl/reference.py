@@ -85,6 +85,32 @@ def _fill_invalid(time_s: NDArray[np.float64], values: NDArray[np.float64],
     return np.interp(time_s, time_s[ok], values[ok])
 
 
+class _Interpolant:
+    """Linear interpolation of sampled signals at the query times ``x`` (``numpy.interp``'s
+    rule and arithmetic, so its values to the last bit: the end samples held outside ``xp``),
+    with the search for ``x`` among ``xp`` done once for every signal of a window (the
+    controller's preview interpolates 2 + NW signals each step, over recordings up to an
+    hour long)."""
+
+    def __init__(self, xp: NDArray[np.float64], x: NDArray[np.float64]) -> None:
+        n = len(xp)
+        self.below, self.above = x < xp[0], x >= xp[-1]
+        j = np.clip(np.searchsorted(xp, x, side='right') - 1, 0, n - 2)
+        self.j = j
+        self.dx = x - xp[j]
+        self.span = xp[j + 1] - xp[j]
+
+    def __call__(self, fp: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``fp`` (samples, or samples x signals) at the query times."""
+        j = self.j
+        lo, hi = fp[j], fp[j + 1]
+        shape = (-1,) + (1,) * (fp.ndim - 1)
+        out = (hi - lo) / self.span.reshape(shape) * self.dx.reshape(shape) + lo
+        out[self.below] = fp[0]
+        out[self.above] = fp[-1]
+        return out
+
+
 class RecordedReference:
     """Preview reference from a whole recording (see the module docstring).
 
@@ -271,11 +297,11 @@ class RecordedReference:
             t0 = self.time_s[0]
             inside = (tk >= t0) & (tk < t0 + self.repeat * self.period_s)
             tq = np.where(inside, t0 + np.mod(tk - t0, self.period_s), tk)
-        q = np.interp(tq, self.time_s, self.flexion_rad)
-        qd = np.interp(tq, self.time_s, self.flexion_rate_rad_s)
+        at = _Interpolant(self.time_s, tq)
+        q = at(self.flexion_rad)
+        qd = at(self.flexion_rate_rad_s)
         qd[(tq < self.time_s[0]) | (tq > self.time_s[-1])] = 0.0
-        w = np.column_stack([np.interp(tq, self.time_s, self.w[:, i]) for i in range(NW)])
-        return ReferenceWindow(tk, q, qd, w)
+        return ReferenceWindow(tk, q, qd, at(self.w))
 
 
 class LiveReference:

@@ -37,6 +37,29 @@ def test_preview_interpolates_the_future_and_applies_rom() -> None:
     assert np.all(late.flexion_rad == ref.flexion_rad[-1]) and np.all(late.flexion_rate_rad_s == 0)
 
 
+@settings(max_examples=200, deadline=None)
+@given(start=st.floats(-0.5, 12.5), exact=st.booleans(), seed=st.integers(0, 2 ** 16))
+def test_the_preview_interpolates_as_numpy_interp_to_the_last_bit(start: float, exact: bool,
+                                                                  seed: int) -> None:
+    """The window interpolates every signal with one search (``reference._Interpolant``): the
+    values are numpy.interp's, bit for bit, inside the recording, on its samples and past
+    either end (an irregular 12 s recording, every input signal carried)."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.005, 0.015, 1200))
+    signals = {name: rng.normal(size=t.size) for name in inputs.NAMES}
+    ref = RecordedReference(t, rng.uniform(0.1, 1.5, t.size), ROM, signals=signals)
+    if exact:
+        start = float(t[int(rng.integers(0, t.size))])
+    win = ref.window(start, 30, 0.01)
+    tk = start + 0.01 * np.arange(31)
+    assert np.array_equal(win.flexion_rad, np.interp(tk, ref.time_s, ref.flexion_rad))
+    qd = np.interp(tk, ref.time_s, ref.flexion_rate_rad_s)
+    qd[(tk < t[0]) | (tk > t[-1])] = 0.0
+    assert np.array_equal(win.flexion_rate_rad_s, qd)
+    for i in range(inputs.NW):
+        assert np.array_equal(win.w[:, i], np.interp(tk, ref.time_s, ref.w[:, i])), i
+
+
 def test_preview_fills_invalid_frames_and_rejects_bad_arrays() -> None:
     t = np.arange(0.0, 0.1, 0.01)
     q = np.linspace(0.1, 0.2, 10)
