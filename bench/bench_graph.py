@@ -4,7 +4,8 @@ separate processes on real DDS), with a bare rclpy baseline measured in the same
 
 * ``baseline``: two processes, a JointState ping at 100 Hz / 250 Hz and its echo; the one-way
   latency is half the round trip (median, p99) and a ping without echo is dropped.  This is what
-  DDS + rclpy cost on this machine with nothing else to do.
+  DDS + rclpy cost on this machine with nothing else to do, on the executor the graph's nodes
+  spin on (``knee_model.spin``: rclpy's EventsExecutor).
 * ``graph @ R Hz``: ``knee launch --fast-rate-hz R`` (lock-step replay of the bundled 100 Hz walk
   paced at R frames/s of wall time: real-time pacing, 250 Hz = 2.5 x the recording's rate).  A
   probe node in this process takes the wall time at which it receives each mocap frame and each
@@ -42,12 +43,13 @@ ECHO = r'''
 import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from knee_model.spin import spin
 rclpy.init()
 n = Node('bench_echo')
 pub = n.create_publisher(JointState, '/bench/pong', 10)
 n.create_subscription(JointState, '/bench/ping', pub.publish, 10)
 try:
-    rclpy.spin(n)
+    spin(n)
 except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
     pass
 rclpy.try_shutdown()
@@ -78,14 +80,13 @@ def stats(lat_s: list[float]) -> str:
 def baseline(rate_hz: float, n: int) -> tuple[list[float], int]:
     """One-way latencies (s) of a ping-pong at ``rate_hz`` and the number of pings unanswered."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
+    from knee_model.spin import make_executor
     echo = subprocess.Popen([sys.executable, '-c', ECHO])
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node('bench_ping', context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    ex = make_executor(node)          # the executor every node of the graph spins on
     sent: dict[int, float] = {}
     lat: list[float] = []
 
@@ -128,7 +129,6 @@ def graph(rate_hz: float, workdir: Path) -> dict[str, object]:
     """Run ``knee launch`` (lock-step, paced at ``rate_hz`` frames/s; 0 = unpaced) with a probe."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from knee_orthosis_ctrl.params import load_controller_params
@@ -151,11 +151,10 @@ def graph(rate_hz: float, workdir: Path) -> dict[str, object]:
                              lambda m: states.setdefault(ns(m), time.perf_counter()), qos)
     node.create_subscription(DiagnosticArray, '/knee/controller_status',
                              lambda m: status.setdefault(ns(m), time.perf_counter()), qos)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    from knee_model.spin import make_executor, spin
+    ex = make_executor(node)
     stop = threading.Event()
-    spinner = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05)
-                                               for _ in iter(stop.is_set, True)], daemon=True)
+    spinner = threading.Thread(target=spin, args=(node, stop.is_set, ex, 0.05), daemon=True)
     spinner.start()
     out = workdir / f'run-{rate_hz:g}'
     # the probe is one more subscriber of the Vicon stream: the replay waits for it too

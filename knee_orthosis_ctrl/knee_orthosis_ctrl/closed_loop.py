@@ -185,8 +185,6 @@ class Controller:
         self._x: np.ndarray | None = None
         self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
         self._prepared_t: float | None = None      # the time the MPC's next step is prepared for
-        self._state_seq = 0                        # state measurements accepted so far
-        self._solved_seq = 0                       # ... when the last step solved
         self._state_plant_t: float | None = None   # the plant's time of the measured state
         self._state_stamp: float | None = None     # ... no later than the time it was received
 
@@ -218,7 +216,6 @@ class Controller:
         self._x = None
         self._last_command = None
         self._prepared_t = None
-        self._state_seq = self._solved_seq = 0
         self._state_plant_t = self._state_stamp = None
         self.mpc.reset()
 
@@ -261,7 +258,6 @@ class Controller:
         # a plant whose clock is ahead of the controller's (each node follows /clock on its
         # own): the state counts as of now
         self._state_stamp = min(plant_t, t)
-        self._state_seq += 1
         return True
 
     @property
@@ -299,11 +295,11 @@ class Controller:
         elif state_age > p.stale_timeout_s:
             reason = f'state measurement stale (none for more than {p.stale_timeout_s} s)'
         prepared_t, self._prepared_t = self._prepared_t, None
-        if (prepared_t is None or abs(t - prepared_t) > 0.5 * p.dt_s
-                or self._state_seq == self._solved_seq):
-            # prepared for another step, or for a measurement that did not come (the state is
-            # the one the last step used: the preparation's prediction moved on, the knee's
-            # measurement did not): this step prepares its own from the state it has
+        if prepared_t is None or abs(t - prepared_t) > 0.5 * p.dt_s:
+            # prepared for another step (a late timer tick): this step prepares its own from
+            # the state it has.  A step without a new state measurement uses its preparation:
+            # the last state, brought to the step's time by the model (below), is what the
+            # preparation predicted, to first order
             self.mpc.discard_preparation()
         if reason:
             self.mpc.reset()
@@ -319,7 +315,6 @@ class Controller:
                 # model brings it to now under the command the plant has been applying
                 x = self.mpc.predict(x, sup.last_command, window.w[0], age)
             result = self.mpc.solve(x, window, u_prev=sup.last_command)
-            self._solved_seq = self._state_seq
             reason = result.status
         u = sup.filter(result.u, t, ok=result.ok, reason=reason)
         ref = float(window.flexion_rad[0]) if window is not None else math.nan
@@ -332,8 +327,8 @@ class Controller:
         """Prepare the MPC's step at ``t_next`` (:meth:`Mpc.prepare`: the rollout, its
         linearisation and the condensing, from the state the last step predicts, with the
         command the supervisor sent), in the time between two steps; the next :meth:`step`
-        uses it if it comes within half a period of ``t_next`` with a new state measurement,
-        and then only solves the QP.
+        uses it if it comes within half a period of ``t_next`` (with a new state measurement or
+        without: then the last one, brought to the step's time), and then only solves the QP.
         False if nothing could be prepared (no warm start, no reference): that step prepares
         its own."""
         self._prepared_t = None

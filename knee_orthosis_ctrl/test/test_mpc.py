@@ -261,9 +261,11 @@ def test_a_step_prepared_ahead_solves_the_qp_of_the_measured_state(knee: KneeDyn
 
 def test_a_preparation_is_used_only_by_the_step_it_was_made_for(knee: KneeDynamics) -> None:
     """The controller prepares each next step (``Controller.prepare``) and its step uses it; a
-    step that comes more than half a period from the prepared time (a late timer), or without a
-    new state measurement (the preparation predicted one), prepares its own from the state it
-    has."""
+    step that comes more than half a period from the prepared time (a late timer) prepares its
+    own from the state it has.  A step without a new state measurement uses its preparation:
+    the last state, brought to the step's time by the model, is what the preparation
+    predicted (the real-time graph: the plant's state of a tick can come just after the
+    controller's timer)."""
     from knee_orthosis_ctrl.closed_loop import Controller
     params = load_controller_params()
     ref = sine_reference(params)
@@ -280,8 +282,8 @@ def test_a_preparation_is_used_only_by_the_step_it_was_made_for(knee: KneeDynami
         used.append(step.result.prepared_ahead)
         assert ctl.prepare((k + 1) * dt)
         x = knee.step(x, step.u, inputs.zeros(), dt)
-    # step 0: nothing prepared yet; step 5: 0.6 of a period late; step 8: no new state
-    assert used == [False, True, True, True, True, False, True, True, False, True]
+    # step 0: nothing prepared yet; step 5: 0.6 of a period late
+    assert used == [False, True, True, True, True, False, True, True, True, True]
 
 
 def test_states_are_ordered_by_the_plants_time(knee: KneeDynamics) -> None:
@@ -307,10 +309,7 @@ def test_states_are_ordered_by_the_plants_time(knee: KneeDynamics) -> None:
     step = ctl.step(1.0)
     assert step.result.ok and not step.result.prepared_ahead
     assert ctl.prepare(1.0 + dt)
-    # the plant's next state is after the last one's plant time: new, so the step uses the
-    # preparation; without it the step would have no new state and prepare its own
+    # the plant's next state is after the last one's plant time: new
     assert ctl.offer_state(1.0 + dt, row, stamp_s=1.0 + 2 * dt)
     assert ctl.step(1.0 + dt).result.prepared_ahead
-    assert ctl.prepare(1.0 + 2 * dt)
     assert not ctl.offer_state(1.0 + 2 * dt, row, stamp_s=1.0 + 2 * dt)
-    assert not ctl.step(1.0 + 2 * dt).result.prepared_ahead
