@@ -121,6 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         module.add_arguments(sub)
         args = sub.parse_args(argv[1:])
         args.debug = debug
+        if stop.signum is not None:
+            # the stop came during the imports and was raised where it was swallowed (a
+            # library's bare ``except``, or a finalizer, where Python only prints it): the
+            # command still stops (a CI run once went on to a complete run after a SIGTERM)
+            raise Interrupted
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         print(f'knee {name}: interrupted', file=sys.stderr)
