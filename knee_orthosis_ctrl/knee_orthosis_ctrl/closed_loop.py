@@ -186,7 +186,6 @@ class Controller:
         self._last_command: tuple[float, float] | None = None       # (t, u) of the last step
         self._prepared_t: float | None = None      # the time the MPC's next step is prepared for
         self._state_plant_t: float | None = None   # the plant's time of the measured state
-        self._state_stamp: float | None = None     # ... no later than the time it was received
 
     def warm_up(self, steps: int = 30) -> None:
         """Solve ``steps`` MPC steps on a knee at rest at the safe posture, then forget them:
@@ -216,7 +215,7 @@ class Controller:
         self._x = None
         self._last_command = None
         self._prepared_t = None
-        self._state_plant_t = self._state_stamp = None
+        self._state_plant_t = None
         self.mpc.reset()
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -255,9 +254,6 @@ class Controller:
         self._x = x
         self._state_t = t
         self._state_plant_t = plant_t
-        # a plant whose clock is ahead of the controller's (each node follows /clock on its
-        # own): the state counts as of now
-        self._state_stamp = min(plant_t, t)
         return True
 
     @property
@@ -307,8 +303,10 @@ class Controller:
         else:
             assert window is not None and self._x is not None      # no reason: both are there
             x = self._x
-            stamp = self._state_stamp
-            age = 0.0 if stamp is None else t - stamp
+            # the state's age from the plant's time of it; a plant whose clock is ahead of the
+            # controller's (each node follows /clock on its own): as of when it was received
+            assert self._state_t is not None and self._state_plant_t is not None
+            age = t - min(self._state_plant_t, self._state_t)
             if age > 0.0:
                 # delay compensation: the state is of the knee ``age`` s ago (the real-time graph:
                 # the plant's and the controller's timers are not in step, up to a period); the
