@@ -355,6 +355,8 @@ def compiled(fun: ca.Function) -> ca.Function:
 
 #: DAQP's primal feasibility tolerance (its default is 1e-6; see Mpc._solver_options)
 DAQP_PRIMAL_TOLERANCE = 1e-8
+#: the status of a step whose QP the solver solved (it raised nothing, ``error_on_fail``)
+QP_SOLVED = 'solved'
 
 #: C compiler optimisation for the MPC functions (-O1: about half the build time of -O2 for the
 #: large linearisation, at a similar speed).
@@ -577,17 +579,19 @@ class Mpc:
 
     @staticmethod
     def _solver_options(params: ControllerParams) -> dict[str, Any]:
+        """The QP solver's casadi options.  ``error_on_fail``: a QP the solver could not solve
+        raises, so a solved one needs no ``stats()`` call (see :meth:`_feedback`)."""
         if params.qp_solver == 'osqp':
             return {'osqp': {'verbose': False, 'max_iter': params.qp_max_iter, 'eps_abs': 1e-7,
                              'eps_rel': 1e-7, 'polish': True},
-                    'warm_start_primal': True, 'warm_start_dual': True, 'error_on_fail': False}
+                    'warm_start_primal': True, 'warm_start_dual': True, 'error_on_fail': True}
         if params.qp_solver == 'daqp':
             # DAQP's default primal tolerance (1e-6, on its internally normalised rows) let a
             # motor-torque row through 5e-4 outside its bound on a 3-minute walk, which the
             # solution check rejects (a failed step): 1e-8 keeps every row within the check
             return {'daqp': {'primal_tol': DAQP_PRIMAL_TOLERANCE, 'iter_limit': params.qp_max_iter},
-                    'error_on_fail': False}
-        return {'printLevel': 'none', 'nWSR': params.qp_max_iter, 'error_on_fail': False,
+                    'error_on_fail': True}
+        return {'printLevel': 'none', 'nWSR': params.qp_max_iter, 'error_on_fail': True,
                 'sparse': False}
 
     # -- warm start ----------------------------------------------------------------------------
@@ -761,16 +765,20 @@ class Mpc:
             self._qp_run()
             self._phase[2] += time.perf_counter() - t_qp
         except RuntimeError as exc:
+            # the solver's status is read only here: casadi's ``stats()`` builds a Python dict
+            # whose conversion grows the interpreter's table of interned strings, and that
+            # table's occasional resize (1.4-5.7 ms in a controller process) landed inside a
+            # control step at the same step of every real-time run (issue 12)
             self._cold = True         # no hot-start memory of a failed QP
+            stats = self._qp_buf.stats()
+            if stats.get('success', True) is False:
+                return f"QP solver reported failure [{stats.get('return_status', 'unknown')}]"
             return f'QP solver error: {str(exc).splitlines()[0]}'
-        stats = self._qp_buf.stats()
-        status = str(stats.get('return_status', 'unknown'))
+        status = QP_SOLVED
         dv = qo['x'].copy()
         v = vbar + dv
         problem: str | None = None
-        if not stats.get('success', False):
-            problem = 'QP solver reported failure'
-        elif not np.all(np.isfinite(dv)):
+        if not np.all(np.isfinite(dv)):
             problem = 'non-finite QP solution'
         else:
             X = (a + M @ dv).reshape(N + 1, pb.nx).T

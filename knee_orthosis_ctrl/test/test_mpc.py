@@ -125,6 +125,43 @@ def test_failed_qp_is_reported_not_hidden(knee: KneeDynamics, solver: str) -> No
     assert r.u == u
 
 
+@pytest.mark.parametrize('solver', ['daqp', 'qpoases', 'osqp'])
+def test_a_solved_step_does_not_read_the_solvers_stats(knee: KneeDynamics, solver: str,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """casadi's ``stats()`` grows the interpreter's interned-string table, whose resize stalled
+    a real-time step at the same step of every run (1.4 ms offline, 5.7 ms in the graph; issue
+    12): a solved QP is known by the solver not raising (``error_on_fail``), and the stats are
+    read only for a failed one.  Over 60 steps of a sine, none reads them; each solved."""
+    calls = []
+    original = Mpc._new_solver
+
+    class CountingBuffer:
+        def __init__(self, buf) -> None:
+            self.buf = buf
+
+        def stats(self):
+            calls.append(1)
+            return self.buf.stats()
+
+    def new_solver(self: Mpc, n_rows: int):
+        solver_fn = original(self, n_rows)
+        self._qp_buf = CountingBuffer(self._qp_buf)
+        return solver_fn
+
+    monkeypatch.setattr(Mpc, '_new_solver', new_solver)
+    params = load_controller_params().replace(qp_solver=solver)
+    ref = sine_reference(params)
+    mpc = Mpc(knee, params, compile=False)
+    x = knee.initial_state(0.5)
+    u = float(knee.input_for_static(0.5)[0])
+    for k in range(60):
+        r = mpc.solve(x, ref.window(ref.time_s[k], params.horizon_steps, params.dt_s), u_prev=u)
+        assert r.ok and r.status == 'solved', r.status
+        u = r.u
+        x = knee.step(x, u, inputs.zeros(), params.dt_s)
+    assert mpc.solver_restarts == 1 and calls == []
+
+
 def test_solution_check_rejects_bad_solutions(knee: KneeDynamics) -> None:
     """The check on top of the status: start state, stroke, speed, constraint rows, finiteness."""
     params = load_controller_params()
