@@ -37,6 +37,7 @@ from typing import Union
 from knee_mocap.topics import kinetics_topics
 from knee_model.plant import MODES as PLANT_MODES
 from knee_model.plant import COMMAND_TOPIC, fits_orthosis
+from knee_model.spin import PRIORITY_PARAM
 
 #: the run modes (contract: ``--mode healthy|orthosis``; addition: ``assist``,
 #: ``knee_model.plant.MODES``).
@@ -66,6 +67,10 @@ CONTRACT_TOPICS: dict[str, str] = {
 #: the mocap node's lock-step timeout in a launched run, s (the launcher waits that long for a
 #: stalled chain before it calls the run over)
 LOCKSTEP_TIMEOUT_S = 5.0
+#: the real-time priority (SCHED_FIFO) of the mocap, model and controller nodes in a real-time
+#: ``knee launch`` (ros2_control's default ``thread_priority``); the recorder stays on normal
+#: scheduling (it queues, nothing waits for it)
+REALTIME_PRIORITY = 50
 #: the recorder's node name; the mocap node waits for it on every topic (``wait_for_node``)
 RECORDER_NODE = 'recorder_node'
 #: the controller's status topic (one stamped message per controller step).
@@ -170,6 +175,7 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             param_files=MODEL_PARAM_FILES[mode],
             parameters={'use_sim_time': True, 'mode': mode, 'side': Arg('side'),
                         'lockstep': Arg('lockstep'), 'stance': Arg('stance', False),
+                        PRIORITY_PARAM: Arg('realtime_priority', 0),
                         'publish_rate_hz': float(ctrl.rate_hz),
                         'initial_flexion_min_rad': float(ctrl.rom_min_rad),
                         'initial_flexion_max_rad': float(ctrl.rom_max_rad)},
@@ -184,7 +190,8 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
             param_files=(('knee_orthosis_ctrl', 'config/controller.yaml'),),
             parameters={'use_sim_time': True, 'mode': mode, 'side': Arg('side'),
                         'lockstep': Arg('lockstep'), 'reference_file': Arg('reference_file'),
-                        'reference_repeat': Arg('repeat'), 'stance': Arg('stance', False)},
+                        'reference_repeat': Arg('repeat'), 'stance': Arg('stance', False),
+                        PRIORITY_PARAM: Arg('realtime_priority', 0)},
             remappings=controller_remap,
             # knee_orthosis_ctrl/controller_node.py logs this once the MPC is built; before it,
             # the controller drops the measurements it gets
@@ -205,7 +212,8 @@ def build_graph(mode: str, measurement: str = 'vicon', markers: bool = False) ->
                         'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S, 'repeat': Arg('repeat'),
                         'wait_for_subscribers': Arg('wait_for_subscribers'),
                         # the recorder takes every topic: each of them matched before frame 0
-                        'wait_for_node': RECORDER_NODE},
+                        'wait_for_node': RECORDER_NODE,
+                        PRIORITY_PARAM: Arg('realtime_priority', 0)},
             publishes=('/mocap/vicon/joint_states', '/mocap/imu/joint_states', '/mocap/events',
                        '/clock'),
             # lock-step: the next frame goes out once the plant has answered the last one
@@ -242,6 +250,10 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
                '/mocap/<side>/ankle_wrench and the hip rows, the controller the input\'s '
                'kinetics'),
     'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
+    'realtime_priority': ('int', '0', 'SCHED_FIFO priority (1-99) of the mocap, model and '
+                          'controller nodes in real-time replay (knee launch --realtime: '
+                          f'{REALTIME_PRIORITY}); 0: normal scheduling; refused without '
+                          'CAP_SYS_NICE or an rtprio limit: a warning, normal scheduling'),
     'wait_for_subscribers': ('int', str(measurement_subscribers(build_graph('healthy'))),
                              'mocap starts once this many subscribers match its Vicon stream'),
 }

@@ -1,6 +1,6 @@
 """``knee launch``: start the ROS graph as separate processes, record it, write the run directory.
 
-    knee launch --mode healthy|orthosis|assist --input FILE [--params FILE] [--realtime]
+    knee launch --mode healthy|orthosis|assist --input FILE [--params FILE] [--realtime [--priority P]]
                 [--out DIR] [--bag DIR] [--bag-format mcap|sqlite3] [--side left|right]
 
 1. The nodes of :func:`knee_bringup.graph.build_graph` are started as processes
@@ -31,7 +31,9 @@
 
 Fast mode (default): the mocap node replays as fast as the graph keeps up and publishes
 ``/clock``; every other node runs on it (``use_sim_time``).  ``--realtime``: at the recording's
-rate (still on ``/clock``, so the bag is on the recording's time line either way).
+rate (still on ``/clock``, so the bag is on the recording's time line either way), with the
+mocap, model and controller nodes on real-time priority (``--priority``, default
+:data:`~knee_bringup.graph.REALTIME_PRIORITY`; :mod:`knee_model.spin`).
 """
 from __future__ import annotations
 
@@ -56,6 +58,7 @@ from knee_bringup.graph import (
     MEASUREMENT_TOPIC,
     MEASUREMENTS,
     MODES,
+    REALTIME_PRIORITY,
     NodeSpec,
     build_graph,
     measurement_subscribers,
@@ -65,6 +68,7 @@ from knee_bringup.graph import (
     runs_node_process,
 )
 from knee_model.plant import fits_orthosis
+from knee_model.spin import PRIORITY_MAX
 from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
                                     check_domain, child_environment, environment_domain,
                                     lease_free_domain, set_launcher_environment)
@@ -113,6 +117,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--realtime', action='store_true',
                         help="replay at the recording's rate "
                              '(default: as fast as the graph keeps up)')
+    parser.add_argument('--priority', type=int, default=None, metavar='P',
+                        help='with --realtime: SCHED_FIFO priority 1-99 of the mocap, model and '
+                             f'controller nodes (default {REALTIME_PRIORITY}; 0: normal '
+                             'scheduling); refused without CAP_SYS_NICE or an rtprio limit: '
+                             'a warning, normal scheduling')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
                         help='run directory to create (default: out/launch-MODE-<UTC time>)')
     parser.add_argument('--bag', type=Path, default=None, metavar='DIR',
@@ -186,6 +195,18 @@ class LaunchPlan:
         return self.bag if self.bag is not None else self.out_dir / 'bag'
 
 
+def realtime_priority(priority: int | None, realtime: bool) -> int:
+    """The nodes' ``realtime_priority`` for ``--priority`` (None: not given) and ``--realtime``."""
+    if priority is not None and not realtime:
+        raise ValueError('--priority: only with --realtime (fast mode is lock-step, '
+                         'deterministic: no deadline to keep)')
+    if priority is None:
+        return REALTIME_PRIORITY if realtime else 0
+    if not 0 <= priority <= PRIORITY_MAX:
+        raise ValueError(f'--priority {priority}: must be 0..{PRIORITY_MAX}')
+    return priority
+
+
 def make_plan(args: argparse.Namespace) -> LaunchPlan:
     """Check the options (files exist, output new) and resolve the graph."""
     input_path = (args.input or bundled_input()).expanduser().absolute()
@@ -230,6 +251,7 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
         raise ValueError(f'--repeat {repeat}: must be >= 1')
     if args.fast_rate_hz < 0:
         raise ValueError(f'--fast-rate-hz {args.fast_rate_hz:g}: must be >= 0')
+    priority = realtime_priority(getattr(args, 'priority', None), bool(args.realtime))
     # every value and the recording, as knee simulate checks them: a bad one stops here, in one
     # line naming the user's file and field, before any process starts
     check_run_inputs(args.mode, input_path, args.side, args.params, subject)
@@ -241,7 +263,8 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
               'wait_for_subscribers': waiting,
               'bag_path': str(bag), 'bag_format': args.bag_format,
               'side': args.side, 'mode': args.mode, 'measurement': args.measurement,
-              'stance': bool(getattr(args, 'stance', False))}
+              'stance': bool(getattr(args, 'stance', False)),
+              'realtime_priority': priority}
     specs = tuple(resolve(graph, values))
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,

@@ -418,6 +418,35 @@ def test_replay_waits_for_the_vicon_subscribers_that_exist(tmp_path, measurement
     assert mocap.parameters['lockstep'] is True and mocap.parameters['fast'] is True
 
 
+def test_realtime_puts_the_control_chain_on_realtime_priority(tmp_path) -> None:
+    """``--realtime`` gives the mocap, model and controller nodes ``realtime_priority`` 50
+    (``--priority P`` another, 0 none); the recorder, and every node of a fast (lock-step) run,
+    stay on normal scheduling; a priority without --realtime, or outside 0..99, is refused."""
+    import argparse
+    from knee_bringup.graph import REALTIME_PRIORITY
+    from knee_bringup.launcher import add_arguments, commands, make_plan
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def priorities(argv: list[str]) -> dict[str, int]:
+        plan = make_plan(parser.parse_args(argv + ['--out', str(tmp_path / str(len(argv)))]))
+        assert 'realtime_priority:=' not in ' '.join(commands(plan)['recorder'])
+        return {s.key: int(s.parameters['realtime_priority']) for s in plan.specs
+                if 'realtime_priority' in s.parameters}
+    assert REALTIME_PRIORITY == 50
+    assert priorities(['--realtime']) == {'mocap': 50, 'model': 50, 'controller': 50}
+    assert priorities(['--realtime', '--priority', '7']) == {'mocap': 7, 'model': 7,
+                                                             'controller': 7}
+    assert priorities(['--realtime', '--priority', '0', '--mode', 'orthosis']) == {
+        'mocap': 0, 'model': 0, 'controller': 0}
+    assert set(priorities([]).values()) == {0}
+    with pytest.raises(ValueError, match='--priority: only with --realtime'):
+        make_plan(parser.parse_args(['--priority', '5', '--out', str(tmp_path / 'a')]))
+    with pytest.raises(ValueError, match='--priority 100: must be 0..99'):
+        make_plan(parser.parse_args(['--realtime', '--priority', '100',
+                                     '--out', str(tmp_path / 'b')]))
+
+
 def test_realtime_orthosis_graph_takes_each_state_whole(tmp_path: Path) -> None:
     """``knee launch --mode orthosis --realtime``: the model node publishes each tick's state in
     two halves (/knee/joint_states, /orthosis/joint_states, stamped alike); the controller takes
@@ -434,6 +463,11 @@ def test_realtime_orthosis_graph_takes_each_state_whole(tmp_path: Path) -> None:
     log = res.stdout + res.stderr
     assert res.returncode == 0, log[-3000:]
     assert 'dropped message' not in log, log[-3000:]
+    # the control chain on real-time priority where the machine allows it, else one warning each
+    for node in ('mocap_node', 'model_node', 'controller_node'):
+        said = [ln for ln in log.splitlines() if f'[{node}]' in ln and 'realtime_priority 50' in ln]
+        assert len(said) == 1 and ('threads on SCHED_FIFO' in said[0]
+                                   or 'SCHED_FIFO not permitted' in said[0]), (node, said)
     store = jazzy_typestore()
     ahead = [_status_values(store.deserialize_cdr(m.data, m.msgtype)).get('prepared_ahead')
              for m in read_messages(out / 'bag', topics={'/knee/controller_status'})]

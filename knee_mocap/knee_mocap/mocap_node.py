@@ -304,6 +304,8 @@ def make_node_class() -> type:
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
+            from knee_model.spin import declare_priority
+            declare_priority(self)
             self._lock_sub = None
             self._basic_matched_at: float | None = None   # _all_matched: when the counts first held
             self._warned_node = False

@@ -117,6 +117,8 @@ def make_node_class() -> type:
     class ModelNode(Node):
         def __init__(self, **node_kwargs: Any) -> None:
             super().__init__(NODE_NAME, **node_kwargs)
+            from knee_model.spin import declare_priority
+            declare_priority(self)
             for name, (default, desc, bounds) in NODE_PARAMETERS.items():
                 self.declare_parameter(name, default, _descriptor(desc, bounds, isinstance(default, float)))
             base = default_params()

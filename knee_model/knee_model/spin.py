@@ -17,10 +17,20 @@ EventsExecutor's ``spin()`` does not return once a signal has shut the context d
 waits), while a slice returns and the loop sees the context is no longer ok.  The exceptions a
 node's ``main`` handles are unchanged: ``KeyboardInterrupt`` on SIGINT, ``ExternalShutdownException``
 on SIGTERM, a callback's own exception propagates.
+
+Real-time priority.  A node that declares :data:`PRIORITY_PARAM` (:func:`declare_priority`: the
+mocap, model and controller nodes) and is given a value from 1 to 99 runs its threads on Linux's
+``SCHED_FIFO`` at that priority (:func:`use_realtime_priority`): the thread that spins the
+callbacks and the middleware's threads, not the node's own Python worker threads (the
+controller's MPC build).  The practice of ros2_control's ``thread_priority``: on a loaded machine
+the kernel's fair scheduler otherwise lets a ready control step wait several milliseconds for a
+core.  It needs ``CAP_SYS_NICE`` or an ``rtprio`` limit (``/etc/security/limits.conf``); without
+it the node logs one warning and runs at normal priority.  0 (the default): normal scheduling.
 """
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -33,6 +43,49 @@ EXECUTOR_ENV = 'KNEE_EXECUTOR'
 EXECUTORS = ('events', 'single')
 #: longest a spin slice waits for an event (s): how soon a stop is seen
 SPIN_SLICE_S = 0.1
+#: the node parameter asking for real-time priority, and its range (0: normal scheduling)
+PRIORITY_PARAM = 'realtime_priority'
+PRIORITY_MAX = 99
+
+
+def declare_priority(node: Node) -> None:
+    """Declare :data:`PRIORITY_PARAM` on ``node`` (integer 0..99, default 0); :func:`spin` uses
+    it."""
+    from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+
+    node.declare_parameter(PRIORITY_PARAM, 0, ParameterDescriptor(
+        description='SCHED_FIFO priority of the node\'s spinning and middleware threads, 1-99 '
+                    '(needs CAP_SYS_NICE or an rtprio limit; refused: a warning, normal '
+                    'scheduling); 0: normal scheduling',
+        type=ParameterType.PARAMETER_INTEGER,
+        integer_range=[IntegerRange(from_value=0, to_value=PRIORITY_MAX, step=1)]))
+
+
+def use_realtime_priority(priority: int) -> str | None:
+    """Put this process's threads on ``SCHED_FIFO`` at ``priority`` (1..99), except the Python
+    threads other than the calling one (a node's workers); None, or why not in one line (the
+    threads then keep their scheduling)."""
+    if not 1 <= priority <= PRIORITY_MAX:
+        raise ValueError(f'{PRIORITY_PARAM} {priority}: must be 0..{PRIORITY_MAX}')
+    if not hasattr(os, 'sched_setscheduler'):
+        return f'{PRIORITY_PARAM} {priority}: no SCHED_FIFO on this system; normal scheduling'
+    me = threading.get_native_id()
+    workers = {t.native_id for t in threading.enumerate()} - {me}
+    tids = sorted(int(t) for t in os.listdir('/proc/self/task'))
+    done: list[int] = []
+    try:
+        for tid in [me] + [t for t in tids if t != me and t not in workers]:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:         # a thread that ended meanwhile
+                continue
+            done.append(tid)
+    except PermissionError:
+        for tid in done:                       # all or nothing
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        return (f'{PRIORITY_PARAM} {priority}: SCHED_FIFO not permitted (needs CAP_SYS_NICE or '
+                'an rtprio limit in /etc/security/limits.conf); normal scheduling')
+    return None
 
 
 def executor_kind() -> str:
@@ -60,8 +113,19 @@ def make_executor(node: Node) -> Executor:
 def spin(node: Node, until: Callable[[], bool] | None = None,
          executor: Executor | None = None, slice_s: float = SPIN_SLICE_S) -> Executor:
     """Run the node's callbacks until its context shuts down (a stop signal) or ``until()`` is
-    true; the executor (made by :func:`make_executor` unless given), to spin on afterwards."""
+    true; the executor (made by :func:`make_executor` unless given), to spin on afterwards.
+
+    A node with a :data:`PRIORITY_PARAM` above 0 spins at that real-time priority
+    (:func:`use_realtime_priority`, applied once the executor's threads exist)."""
     ex = make_executor(node) if executor is None else executor
+    if node.has_parameter(PRIORITY_PARAM):
+        priority = int(node.get_parameter(PRIORITY_PARAM).value)
+        if priority > 0:
+            refused = use_realtime_priority(priority)
+            if refused is None:
+                node.get_logger().info(f'{PRIORITY_PARAM} {priority}: threads on SCHED_FIFO')
+            else:
+                node.get_logger().warning(refused)
     while node.context.ok() and not (until is not None and until()):
         ex.spin_once(timeout_sec=slice_s)
     return ex

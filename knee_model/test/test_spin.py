@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -18,7 +19,8 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from knee_model.spin import EXECUTOR_ENV, SPIN_SLICE_S, executor_kind, make_executor, spin
+from knee_model.spin import (EXECUTOR_ENV, SPIN_SLICE_S, executor_kind, make_executor, spin,
+                             use_realtime_priority)
 
 #: the node process: counts messages on /spin_test, prints its counts when it ends
 NODE = '''
@@ -126,3 +128,121 @@ def test_a_node_takes_every_message_and_a_signal_ends_it_at_once(
     assert ticks >= 200                    # 10 ms timer over at least the 2.3 s of sending
     # the loop saw the signal within a slice (plus the interpreter's own latency)
     assert t_end - t_signal < SPIN_SLICE_S + 0.4, out
+
+
+#: a node that declares the priority parameter, with a Python worker thread started before it
+#: spins; prints its worker's thread id once its timer has run (the priority applied by then)
+PRIORITY_NODE = '''
+import threading, time
+import rclpy
+from rclpy.node import Node
+from knee_model.spin import declare_priority, spin
+rclpy.init()
+node = Node('priority_test_node')
+declare_priority(node)
+stop = threading.Event()
+worker = threading.Thread(target=stop.wait, daemon=True)
+worker.start()
+def tick():
+    if not tick.said:
+        print('spinning', worker.native_id, threading.get_native_id(), flush=True)
+        tick.said = True
+tick.said = False
+node.create_timer(0.01, tick)
+try:
+    spin(node, until=lambda: time.monotonic() > deadline)
+finally:
+    stop.set()
+'''
+
+
+def _fifo_permitted() -> bool:
+    """Whether this process may put a thread on SCHED_FIFO (root, CAP_SYS_NICE, an rtprio
+    limit): tried on a short-lived thread of its own."""
+    result: list[bool] = []
+
+    def attempt() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except PermissionError:
+            result.append(False)
+
+    t = threading.Thread(target=attempt)
+    t.start()
+    t.join()
+    return result[0]
+
+
+def _run_priority_node(priority: int, prefix: list[str]) -> tuple[dict[int, tuple[int, int]],
+                                                                    int, int, str]:
+    """Start :data:`PRIORITY_NODE` with ``realtime_priority`` (under the ``prefix`` command),
+    and read each of its threads' (policy, priority) while it spins."""
+    code = 'deadline = __import__("time").monotonic() + 6.0\n' + PRIORITY_NODE
+    proc = subprocess.Popen(prefix + [sys.executable, '-c', code, '--ros-args', '-p',
+                                      f'realtime_priority:={priority}'],
+                            env=dict(os.environ, PYTHONUNBUFFERED='1'), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert proc.stdout is not None
+        seen = []
+        while True:
+            line = proc.stdout.readline()
+            seen.append(line)
+            if not line or line.startswith('spinning'):
+                break
+        line = line.split()
+        assert line and line[0] == 'spinning', seen
+        worker, main = int(line[1]), int(line[2])
+        sched = {}
+        for tid in map(int, os.listdir(f'/proc/{proc.pid}/task')):
+            try:
+                sched[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+            except ProcessLookupError:
+                pass
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    out = ''.join(seen) + out
+    assert proc.returncode == 0, out
+    return sched, worker, main, out
+
+
+def test_a_node_given_a_priority_spins_on_sched_fifo() -> None:
+    """``realtime_priority`` 10: the spinning thread and the middleware's threads (DDS, the
+    executor's) on SCHED_FIFO 10, the node's own Python worker left on normal scheduling; where
+    the machine refuses it (no CAP_SYS_NICE, no rtprio limit), one warning and every thread on
+    normal scheduling: the node runs either way."""
+    sched, worker, main, out = _run_priority_node(10, [])
+    assert len(sched) >= 4, sched                       # main, worker and the middleware's
+    others = {tid: s for tid, s in sched.items() if tid not in (worker, main)}
+    assert sched[worker] == (os.SCHED_OTHER, 0)
+    if _fifo_permitted():
+        assert sched[main] == (os.SCHED_FIFO, 10), out
+        assert set(others.values()) == {(os.SCHED_FIFO, 10)}, (others, out)
+        assert 'realtime_priority 10: threads on SCHED_FIFO' in out and 'not permitted' not in out
+    else:
+        assert set(sched.values()) == {(os.SCHED_OTHER, 0)}, out
+        assert 'SCHED_FIFO not permitted' in out
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='dropping CAP_SYS_NICE needs root (without it the '
+                    'refusal is what the test above sees)')
+def test_a_refused_priority_is_one_warning_and_normal_scheduling() -> None:
+    """Without CAP_SYS_NICE (dropped with setpriv) and with an rtprio limit of 0, the priority
+    is refused: one warning naming the parameter and what it needs, every thread on normal
+    scheduling, and the node spins on (its timer ran)."""
+    prefix = ['prlimit', '--rtprio=0', 'setpriv', '--inh-caps=-sys_nice',
+              '--bounding-set=-sys_nice', '--']
+    sched, worker, main, out = _run_priority_node(10, prefix)
+    assert set(sched.values()) == {(os.SCHED_OTHER, 0)}, (sched, out)
+    warnings = [ln for ln in out.splitlines() if 'SCHED_FIFO not permitted' in ln]
+    assert len(warnings) == 1 and 'realtime_priority 10' in warnings[0], out
+    assert 'CAP_SYS_NICE or an rtprio limit' in warnings[0]
+
+
+def test_the_priority_is_checked() -> None:
+    with pytest.raises(ValueError, match='realtime_priority 100: must be 0..99'):
+        use_realtime_priority(100)

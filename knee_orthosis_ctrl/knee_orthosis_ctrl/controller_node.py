@@ -48,7 +48,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from knee_model.plant import COMMAND_TOPIC, fits_orthosis
-from knee_model.spin import spin
+from knee_model.spin import declare_priority, spin
 from knee_orthosis_ctrl.closed_loop import (Controller, KNEE_JOINT, build_model,
                                             initial_set_point, next_step_time,
                                             stamp_time_s)
@@ -111,6 +111,7 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__('controller_node')
+        declare_priority(self)
         defaults = load_controller_params().as_dict()
         for name, value in defaults.items():
             self.declare_parameter(name, value, _descriptor(name, value))
