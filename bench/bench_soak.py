@@ -4,7 +4,7 @@ controller, recorder as separate processes on real DDS, 100 Hz) on a long walk, 
 node's memory, the frames and the controller's deadline.
 
     .venv/bin/python bench/bench_soak.py [--minutes 10] [--walk-minutes 1] [--mode orthosis|healthy]
-                                         [--keep DIR]
+                                         [--keep DIR] [--priority P]
 
 One command; prints the machine and the figures, each target marked PASS or FAIL (no
 assertions: speed and soak are measured in benchmarks, not tests).  ``--minutes 1`` is a quick
@@ -43,6 +43,11 @@ Frames and the controller
     ``supervisor: ...``) and ``summary.json`` (commands, solver failures, knee RMSE).  Targets: no
     frame lost (frames in the recording = frames published = Vicon messages in the bag) and 0
     controller timeouts.
+
+Scheduling
+    ``knee launch --realtime`` runs the mocap, model and controller nodes on ``SCHED_FIFO``
+    priority 50 where the machine allows it (``knee_model.spin``); the report prints what each
+    node got.  ``--priority 0`` measures the same graph on the kernel's normal scheduling.
 
 ``knee launch`` puts the graph on a ROS domain of its own with discovery on this machine only
 (docs/graph.md, "Isolation").  The walk and the run directory go to
@@ -185,6 +190,8 @@ class LaunchOutput:
         self.published: int | None = None
         self.supervisor_lines = 0
         self.dropped_lines = 0
+        #: each node's scheduling line (knee_model.spin: 'realtime_priority P: ...')
+        self.scheduling: dict[str, str] = {}
         self.errors: list[str] = []
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
@@ -211,6 +218,9 @@ class LaunchOutput:
                     self.supervisor_lines += 1
                 elif line.startswith('[controller]') and 'dropped message' in line:
                     self.dropped_lines += 1
+                elif 'realtime_priority ' in line and line.startswith('['):
+                    self.scheduling[line[1:line.index(']')]] = \
+                        line[line.index('realtime_priority '):]
                 if ('[ERROR]' in line or 'Traceback' in line or 'exited with code' in line
                         or 'timed out after' in line) and len(self.errors) < 20:
                     self.errors.append(line)
@@ -248,6 +258,8 @@ def soak(args: argparse.Namespace, work: Path) -> int:
     argv = launcher_argv() + ['--realtime', '--mode', args.mode, '--input', str(walk),
                               '--repeat', str(passes), '--out', str(run_dir),
                               '--ready-timeout', '600']
+    if args.priority is not None:
+        argv += ['--priority', str(args.priority)]
     env = dict(os.environ)
     print(f'graph: {" ".join(argv)}', flush=True)
     print(f'RSS every {args.interval:g} s from the start of the replay', flush=True)
@@ -469,6 +481,9 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
               "'supervisor:' lines in the controller's log", flush=True)
     print(f"controller 'dropped message' warnings in its log (throttled to one per 2 s): "
           f'{out.dropped_lines}', flush=True)
+    print('scheduling (knee launch --realtime --priority; the recorder on normal scheduling): '
+          + ('; '.join(f'{k} {v}' for k, v in sorted(out.scheduling.items()))
+             or 'every node on normal scheduling'), flush=True)
     timeouts = st['timeouts'] if st else None
     targets.append((f'controller timeouts {timeouts} = 0 at {rate_hz:g} Hz', timeouts == 0))
     rmse = summary.get('knee_rmse_deg')
@@ -500,6 +515,10 @@ def main() -> int:
                              '(default: a temporary folder, deleted)')
     parser.add_argument('--interval', type=float, default=30.0, metavar='S',
                         help='RSS sampling period, s (default 30)')
+    parser.add_argument('--priority', type=int, default=None, metavar='P',
+                        help="knee launch's --priority: SCHED_FIFO priority of the mocap, model "
+                             "and controller nodes (default knee launch's, 50; 0: normal "
+                             'scheduling, the comparison)')
     args = parser.parse_args()
     if args.minutes <= 0 or args.interval <= 0:
         parser.error('--minutes and --interval must be > 0')
