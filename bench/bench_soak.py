@@ -46,8 +46,9 @@ Frames and the controller
 
 Scheduling
     ``knee launch --realtime`` runs the mocap, model and controller nodes on ``SCHED_FIFO``
-    priority 50 where the machine allows it (``knee_model.spin``); the report prints what each
-    node got.  ``--priority 0`` measures the same graph on the kernel's normal scheduling.
+    (priority ``knee_bringup.graph.REALTIME_PRIORITY``) where the machine allows it
+    (``knee_model.spin``); the report prints what each node got.  ``--priority 0`` measures the
+    same graph on the kernel's normal scheduling.
 
 ``knee launch`` puts the graph on a ROS domain of its own with discovery on this machine only
 (docs/graph.md, "Isolation").  The walk and the run directory go to
@@ -517,7 +518,7 @@ def main() -> int:
                         help='RSS sampling period, s (default 30)')
     parser.add_argument('--priority', type=int, default=None, metavar='P',
                         help="knee launch's --priority: SCHED_FIFO priority of the mocap, model "
-                             "and controller nodes (default knee launch's, 50; 0: normal "
+                             "and controller nodes (default knee launch's; 0: normal "
                              'scheduling, the comparison)')
     args = parser.parse_args()
     if args.minutes <= 0 or args.interval <= 0:

@@ -37,7 +37,7 @@ from typing import Union
 from knee_mocap.topics import kinetics_topics
 from knee_model.plant import MODES as PLANT_MODES
 from knee_model.plant import COMMAND_TOPIC, fits_orthosis
-from knee_model.spin import PRIORITY_PARAM
+from knee_model.spin import PRIORITY_MAX, PRIORITY_PARAM
 
 #: the run modes (contract: ``--mode healthy|orthosis``; addition: ``assist``,
 #: ``knee_model.plant.MODES``).
@@ -250,10 +250,11 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
                '/mocap/<side>/ankle_wrench and the hip rows, the controller the input\'s '
                'kinetics'),
     'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
-    'realtime_priority': ('int', '0', 'SCHED_FIFO priority (1-99) of the mocap, model and '
-                          'controller nodes in real-time replay (knee launch --realtime: '
-                          f'{REALTIME_PRIORITY}); 0: normal scheduling; refused without '
-                          'CAP_SYS_NICE or an rtprio limit: a warning, normal scheduling'),
+    'realtime_priority': ('int', '0', f'SCHED_FIFO priority (1-{PRIORITY_MAX}) of the mocap, '
+                          'model and controller nodes, for real-time replay (fast:=false; '
+                          f'knee launch --realtime gives {REALTIME_PRIORITY}, and never sets it '
+                          'in fast mode); 0: normal scheduling; refused without CAP_SYS_NICE '
+                          'or an rtprio limit: a warning, normal scheduling'),
     'wait_for_subscribers': ('int', str(measurement_subscribers(build_graph('healthy'))),
                              'mocap starts once this many subscribers match its Vicon stream'),
 }

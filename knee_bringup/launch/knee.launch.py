@@ -45,10 +45,10 @@ ARGUMENTS = {'mode': ('str', 'healthy', 'healthy | orthosis | assist'),
  'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
  'realtime_priority': ('int',
                        '0',
-                       'SCHED_FIFO priority (1-99) of the mocap, model and controller nodes in '
-                       'real-time replay (knee launch --realtime: 50); 0: normal scheduling; '
-                       'refused without CAP_SYS_NICE or an rtprio limit: a warning, normal '
-                       'scheduling'),
+                       'SCHED_FIFO priority (1-99) of the mocap, model and controller nodes, for '
+                       'real-time replay (fast:=false; knee launch --realtime gives 50, and never '
+                       'sets it in fast mode); 0: normal scheduling; refused without CAP_SYS_NICE '
+                       'or an rtprio limit: a warning, normal scheduling'),
  'wait_for_subscribers': ('int',
                           '3',
                           'mocap starts once this many subscribers match its Vicon stream')}

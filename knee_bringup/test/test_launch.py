@@ -419,8 +419,8 @@ def test_replay_waits_for_the_vicon_subscribers_that_exist(tmp_path, measurement
 
 
 def test_realtime_puts_the_control_chain_on_realtime_priority(tmp_path) -> None:
-    """``--realtime`` gives the mocap, model and controller nodes ``realtime_priority`` 50
-    (``--priority P`` another, 0 none); the recorder, and every node of a fast (lock-step) run,
+    """``--realtime`` gives the mocap, model and controller nodes ``realtime_priority``
+    ``REALTIME_PRIORITY`` (``--priority P`` another, 0 none); the recorder, and every node of a fast (lock-step) run,
     stay on normal scheduling; a priority without --realtime, or outside 0..99, is refused."""
     import argparse
     from knee_bringup.graph import REALTIME_PRIORITY
@@ -433,8 +433,8 @@ def test_realtime_puts_the_control_chain_on_realtime_priority(tmp_path) -> None:
         assert 'realtime_priority:=' not in ' '.join(commands(plan)['recorder'])
         return {s.key: int(s.parameters['realtime_priority']) for s in plan.specs
                 if 'realtime_priority' in s.parameters}
-    assert REALTIME_PRIORITY == 50
-    assert priorities(['--realtime']) == {'mocap': 50, 'model': 50, 'controller': 50}
+    assert priorities(['--realtime']) == dict.fromkeys(('mocap', 'model', 'controller'),
+                                                       REALTIME_PRIORITY)
     assert priorities(['--realtime', '--priority', '7']) == {'mocap': 7, 'model': 7,
                                                              'controller': 7}
     assert priorities(['--realtime', '--priority', '0', '--mode', 'orthosis']) == {
@@ -464,8 +464,10 @@ def test_realtime_orthosis_graph_takes_each_state_whole(tmp_path: Path) -> None:
     assert res.returncode == 0, log[-3000:]
     assert 'dropped message' not in log, log[-3000:]
     # the control chain on real-time priority where the machine allows it, else one warning each
+    from knee_bringup.graph import REALTIME_PRIORITY
     for node in ('mocap_node', 'model_node', 'controller_node'):
-        said = [ln for ln in log.splitlines() if f'[{node}]' in ln and 'realtime_priority 50' in ln]
+        said = [ln for ln in log.splitlines()
+                if f'[{node}]' in ln and f'realtime_priority {REALTIME_PRIORITY}' in ln]
         assert len(said) == 1 and ('threads on SCHED_FIFO' in said[0]
                                    or 'SCHED_FIFO not permitted' in said[0]), (node, said)
     store = jazzy_typestore()

@@ -22,13 +22,15 @@ Real-time priority.  A node that declares :data:`PRIORITY_PARAM` (:func:`declare
 mocap, model and controller nodes) and is given a value from 1 to 99 runs its threads on Linux's
 ``SCHED_FIFO`` at that priority (:func:`use_realtime_priority`): the thread that spins the
 callbacks and the middleware's threads, not the node's own Python worker threads (the
-controller's MPC build).  The practice of ros2_control's ``thread_priority``: on a loaded machine
+controller's MPC build, started before the node spins; a thread a callback starts later
+inherits the spinning thread's priority).  The practice of ros2_control's ``thread_priority``: on a loaded machine
 the kernel's fair scheduler otherwise lets a ready control step wait several milliseconds for a
 core.  It needs ``CAP_SYS_NICE`` or an ``rtprio`` limit (``/etc/security/limits.conf``); without
 it the node logs one warning and runs at normal priority.  0 (the default): normal scheduling.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 from collections.abc import Callable
@@ -54,10 +56,11 @@ def declare_priority(node: Node) -> None:
     from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
 
     node.declare_parameter(PRIORITY_PARAM, 0, ParameterDescriptor(
-        description='SCHED_FIFO priority of the node\'s spinning and middleware threads, 1-99 '
+        description=f'SCHED_FIFO priority of the node\'s spinning and middleware threads, '
+                    f'1-{PRIORITY_MAX} '
                     '(needs CAP_SYS_NICE or an rtprio limit; refused: a warning, normal '
                     'scheduling); 0: normal scheduling',
-        type=ParameterType.PARAMETER_INTEGER,
+        type=ParameterType.PARAMETER_INTEGER, read_only=True,
         integer_range=[IntegerRange(from_value=0, to_value=PRIORITY_MAX, step=1)]))
 
 
@@ -72,17 +75,19 @@ def use_realtime_priority(priority: int) -> str | None:
     me = threading.get_native_id()
     workers = {t.native_id for t in threading.enumerate()} - {me}
     tids = sorted(int(t) for t in os.listdir('/proc/self/task'))
-    done: list[int] = []
+    done: list[tuple[int, int, int]] = []      # (thread, its policy and priority before)
     try:
         for tid in [me] + [t for t in tids if t != me and t not in workers]:
             try:
+                before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
             except ProcessLookupError:         # a thread that ended meanwhile
                 continue
-            done.append(tid)
+            done.append((tid, *before))
     except PermissionError:
-        for tid in done:                       # all or nothing
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        for tid, policy, prio in done:         # all or nothing
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setscheduler(tid, policy, os.sched_param(prio))
         return (f'{PRIORITY_PARAM} {priority}: SCHED_FIFO not permitted (needs CAP_SYS_NICE or '
                 'an rtprio limit in /etc/security/limits.conf); normal scheduling')
     return None

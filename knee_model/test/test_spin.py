@@ -156,14 +156,14 @@ finally:
 '''
 
 
-def _fifo_permitted() -> bool:
-    """Whether this process may put a thread on SCHED_FIFO (root, CAP_SYS_NICE, an rtprio
-    limit): tried on a short-lived thread of its own."""
+def _fifo_permitted(priority: int) -> bool:
+    """Whether this process may put a thread on SCHED_FIFO at ``priority`` (root, CAP_SYS_NICE,
+    an rtprio limit): tried on a short-lived thread of its own."""
     result: list[bool] = []
 
     def attempt() -> None:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             result.append(True)
         except PermissionError:
             result.append(False)
@@ -219,7 +219,7 @@ def test_a_node_given_a_priority_spins_on_sched_fifo() -> None:
     assert len(sched) >= 4, sched                       # main, worker and the middleware's
     others = {tid: s for tid, s in sched.items() if tid not in (worker, main)}
     assert sched[worker] == (os.SCHED_OTHER, 0)
-    if _fifo_permitted():
+    if _fifo_permitted(10):
         assert sched[main] == (os.SCHED_FIFO, 10), out
         assert set(others.values()) == {(os.SCHED_FIFO, 10)}, (others, out)
         assert 'realtime_priority 10: threads on SCHED_FIFO' in out and 'not permitted' not in out

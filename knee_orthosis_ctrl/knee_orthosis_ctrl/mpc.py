@@ -357,6 +357,8 @@ def compiled(fun: ca.Function) -> ca.Function:
 DAQP_PRIMAL_TOLERANCE = 1e-8
 #: the status of a step whose QP the solver solved (it raised nothing, ``error_on_fail``)
 QP_SOLVED = 'solved'
+#: what casadi's error says when the QP solver ran and did not solve the QP (``error_on_fail``)
+QP_FAILED_TEXT = 'conic process failed'
 
 #: C compiler optimisation for the MPC functions (-O1: about half the build time of -O2 for the
 #: large linearisation, at a similar speed).
@@ -770,10 +772,14 @@ class Mpc:
             # table's occasional resize (1.4-5.7 ms in a controller process) landed inside a
             # control step at the same step of every real-time run (issue 12)
             self._cold = True         # no hot-start memory of a failed QP
-            stats = self._qp_buf.stats()
-            if stats.get('success', True) is False:
-                return f"QP solver reported failure [{stats.get('return_status', 'unknown')}]"
-            return f'QP solver error: {str(exc).splitlines()[0]}'
+            first = str(exc).splitlines()[0]
+            if QP_FAILED_TEXT not in first:   # not the solver's verdict: casadi's own error
+                return f'QP solver error: {first}'
+            try:
+                status = str(self._qp_buf.stats().get('return_status', 'unknown'))
+            except RuntimeError:
+                status = 'unknown'
+            return f'QP solver reported failure [{status}]'
         status = QP_SOLVED
         dv = qo['x'].copy()
         v = vbar + dv

@@ -9,7 +9,7 @@ from knee_model import inputs
 from knee_model.dynamics import KneeDynamics
 from knee_model.params import load_knee_params
 
-from knee_orthosis_ctrl.mpc import IpoptMpc, Mpc
+from knee_orthosis_ctrl.mpc import QP_SOLVED, IpoptMpc, Mpc
 from knee_orthosis_ctrl.params import load_controller_params
 from knee_orthosis_ctrl.reference import RecordedReference, ReferenceWindow, RomLimits
 
@@ -120,9 +120,15 @@ def test_failed_qp_is_reported_not_hidden(knee: KneeDynamics, solver: str) -> No
     t = np.arange(0, 1, params.dt_s)
     ref = RecordedReference(t, np.full_like(t, 1.2), RomLimits(params.rom_min_rad,
                                                                 params.rom_max_rad))
-    r = mpc.solve(x, ref.window(0.0, params.horizon_steps, params.dt_s), u_prev=u)
+    window = ref.window(0.0, params.horizon_steps, params.dt_s)
+    r = mpc.solve(x, window, u_prev=u)
     assert not r.ok and 'QP solver reported failure' in r.status
+    assert r.status != 'QP solver reported failure [unknown]'     # the solver's own status
     assert r.u == u
+    # no hot-start memory of the failed QP: the next step starts a fresh solver
+    restarts = mpc.solver_restarts
+    mpc.solve(x, window, u_prev=u)
+    assert mpc.solver_restarts == restarts + 1
 
 
 @pytest.mark.parametrize('solver', ['daqp', 'qpoases', 'osqp'])
@@ -156,7 +162,7 @@ def test_a_solved_step_does_not_read_the_solvers_stats(knee: KneeDynamics, solve
     u = float(knee.input_for_static(0.5)[0])
     for k in range(60):
         r = mpc.solve(x, ref.window(ref.time_s[k], params.horizon_steps, params.dt_s), u_prev=u)
-        assert r.ok and r.status == 'solved', r.status
+        assert r.ok and r.status == QP_SOLVED, r.status
         u = r.u
         x = knee.step(x, u, inputs.zeros(), params.dt_s)
     assert mpc.solver_restarts == 1 and calls == []
