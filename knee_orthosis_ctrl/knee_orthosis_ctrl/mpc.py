@@ -767,10 +767,10 @@ class Mpc:
             self._qp_run()
             self._phase[2] += time.perf_counter() - t_qp
         except RuntimeError as exc:
-            # the solver's status is read only here: casadi's ``stats()`` builds a Python dict
-            # whose conversion grows the interpreter's table of interned strings, and that
-            # table's occasional resize (1.4-5.7 ms in a controller process) landed inside a
-            # control step at the same step of every real-time run (issue 12)
+            # the solver's status is read only here: each casadi ``stats()`` call left a
+            # dictionary of string keys (most likely the interpreter's interned strings) a
+            # little larger, and its occasional resize (1.4-5.7 ms in a controller process)
+            # landed inside a control step at the same step of every real-time run (issue 12)
             self._cold = True         # no hot-start memory of a failed QP
             first = str(exc).splitlines()[0]
             if QP_FAILED_TEXT not in first:   # not the solver's verdict: casadi's own error

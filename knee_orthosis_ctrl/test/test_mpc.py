@@ -134,7 +134,7 @@ def test_failed_qp_is_reported_not_hidden(knee: KneeDynamics, solver: str) -> No
 @pytest.mark.parametrize('solver', ['daqp', 'qpoases', 'osqp'])
 def test_a_solved_step_does_not_read_the_solvers_stats(knee: KneeDynamics, solver: str,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
-    """casadi's ``stats()`` grows the interpreter's interned-string table, whose resize stalled
+    """casadi's ``stats()`` grew a string-keyed table of the interpreter, whose resize stalled
     a real-time step at the same step of every run (1.4 ms offline, 5.7 ms in the graph; issue
     12): a solved QP is known by the solver not raising (``error_on_fail``), and the stats are
     read only for a failed one.  Over 60 steps of a sine, none reads them; each solved."""
