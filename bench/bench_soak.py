@@ -140,6 +140,20 @@ def node_cpu_s(launcher_pid: int) -> dict[str, float]:
     return out
 
 
+#: the key of the machine's steal time among a sample's CPU times
+STEAL = 'steal'
+
+
+def machine_steal_s() -> float:
+    """The machine's steal time so far, s (``/proc/stat``: the time its virtual CPUs were ready
+    while the hypervisor ran something else; NaN where not reported)."""
+    try:
+        fields = Path('/proc/stat').read_text().split('\n', 1)[0].split()
+        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def node_rss(launcher_pid: int) -> dict[str, float]:
     """RSS (bytes) of each node process under the launcher, by its ``__node:=`` argument."""
     out: dict[str, float] = {}
@@ -282,7 +296,7 @@ def soak(args: argparse.Namespace, work: Path) -> int:
                 if proc.poll() is not None:
                     break
                 samples.append((time.monotonic() - t0, node_rss(proc.pid),
-                                node_cpu_s(proc.pid)))
+                                {**node_cpu_s(proc.pid), STEAL: machine_steal_s()}))
                 if ended:
                     break
                 if k % every_minute == 0:
@@ -466,6 +480,15 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
           f'{st["timeouts"] if st else None}' + (
               '; per minute: ' + ' '.join(str(n) for n in st['timeouts_per_min'])
               if st else ''), flush=True)
+    # the hypervisor's share: a step of a process on real-time priority is delayed by little
+    # else than the virtual CPU itself not running
+    minute = [i for i, smp in enumerate(samples) if i % max(1, int(round(60.0 / args.interval)))
+              == 0 or i == len(samples) - 1]
+    steal = [1e3 * (samples[b][2].get(STEAL, math.nan) - samples[a][2].get(STEAL, math.nan))
+             for a, b in zip(minute, minute[1:])]
+    if steal:
+        print("the VM's steal time per minute (its virtual CPUs ready while the host ran "
+              'something else), ms: ' + ' '.join(f'{v:.0f}' for v in steal), flush=True)
     if st:
         print(f'solve time: first minute {pct(st["solve_first"])}; last minute '
               f'{pct(st["solve_last"])}; whole run p50 {summary.get("solve_time_ms_p50")}, '
