@@ -304,8 +304,6 @@ def make_node_class() -> type:
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__(NODE_NAME, **kwargs)
-            from knee_model.spin import declare_priority
-            declare_priority(self)
             self._lock_sub = None
             self._basic_matched_at: float | None = None   # _all_matched: when the counts first held
             self._warned_node = False
@@ -391,6 +389,8 @@ def make_node_class() -> type:
 
         # -- parameters
         def _declare(self) -> None:
+            from knee_model.spin import declare_priority
+            declare_priority(self)          # realtime_priority
             p = self.declare_parameter
             p('input_file', '', _descriptor("recording to replay; '' = the bundled PiG_Motion3_FF.c3d"))
             p('format', 'auto', _descriptor(f"file format: {'|'.join(NODE_FORMATS)} (auto = from content)"))

@@ -434,8 +434,10 @@ def test_kinetics_topics_carry_the_ground_and_ankle_loads(ros, streams, tmp_path
             got[t] = []
             col.node.create_subscription(PointStamped if name == 'cop' else WrenchStamped, t,
                                          got[t].append, QOS)
+    # wait_for_node: the replay starts once this collector shows a subscription on every topic
+    # (matching the Vicon one first and the wrenches later lost the first 2 of 167 in a CI run)
     proc = start_node(tmp_path, 'fast:=true', 'fast_rate_hz:=400.0', 'wait_for_subscribers:=1',
-                      'qos_depth:=2000', 'imu_source:=none')
+                      'qos_depth:=2000', 'imu_source:=none', 'wait_for_node:=test_mocap_kinetics')
     n = streams.time_s.size
     left = streams.kinetics['left']
     try:

@@ -356,10 +356,12 @@ def check_parameter_names(names: Iterable[object], known: Iterable[str], source:
 @functools.lru_cache(maxsize=1)
 def model_node_parameter_names() -> frozenset[str]:
     """Every parameter the model node declares: the knee fields, the orthosis fields and the
-    node's own (:data:`knee_model.model_node.NODE_PARAMETERS`)."""
+    node's own (:data:`knee_model.model_node.NODE_PARAMETERS`, ``realtime_priority``)."""
     from knee_model.model_node import NODE_PARAMETERS
     from knee_model.orthosis import ORTHOSIS_PARAMETER_SPECS
-    return frozenset(PARAMETER_SPECS) | frozenset(ORTHOSIS_PARAMETER_SPECS) | frozenset(NODE_PARAMETERS)
+    from knee_model.spin import PRIORITY_PARAM
+    return (frozenset(PARAMETER_SPECS) | frozenset(ORTHOSIS_PARAMETER_SPECS)
+            | frozenset(NODE_PARAMETERS) | {PRIORITY_PARAM})
 
 
 def check_model_node_names(data: Any, path: Path) -> None:

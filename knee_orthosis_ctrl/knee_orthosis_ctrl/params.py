@@ -192,8 +192,10 @@ def default_params_path() -> Path:
 
 def controller_node_parameter_names() -> frozenset[str]:
     """Every parameter the controller node declares (:data:`PARAMETER_SPECS`,
-    :data:`NODE_PARAMETERS`); rclpy's own (``use_sim_time``, ...) are valid as well."""
-    return frozenset(PARAMETER_SPECS) | frozenset(NODE_PARAMETERS)
+    :data:`NODE_PARAMETERS`, ``realtime_priority``); rclpy's own (``use_sim_time``, ...) are
+    valid as well."""
+    from knee_model.spin import PRIORITY_PARAM
+    return frozenset(PARAMETER_SPECS) | frozenset(NODE_PARAMETERS) | {PRIORITY_PARAM}
 
 
 def check_sections(data: Mapping[Any, Any], path: Path) -> None:
