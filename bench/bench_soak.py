@@ -140,6 +140,19 @@ def node_cpu_s(launcher_pid: int) -> dict[str, float]:
     return out
 
 
+def samples_per_minute(interval_s: float) -> int:
+    """How many samples ``interval_s`` apart make a minute (at least 1)."""
+    return max(1, int(round(60.0 / interval_s)))
+
+
+def minute_samples(n: int, interval_s: float) -> list[int]:
+    """The indices of the samples a minute apart among ``n``, and the last one."""
+    shown = list(range(0, n, samples_per_minute(interval_s)))
+    if shown and shown[-1] != n - 1:
+        shown.append(n - 1)
+    return shown
+
+
 #: the key of the machine's steal time among a sample's CPU times
 STEAL = 'steal'
 
@@ -283,7 +296,7 @@ def soak(args: argparse.Namespace, work: Path) -> int:
                             env=env, cwd=str(work), start_new_session=True)
     out = LaunchOutput(proc, work / 'launch.log')
     samples: list[tuple[float, dict[str, float], dict[str, float]]] = []
-    every_minute = max(1, int(round(60.0 / args.interval)))
+    every_minute = samples_per_minute(args.interval)
     try:
         while not out.replaying.wait(0.5):
             if proc.poll() is not None:
@@ -415,10 +428,7 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
                             ok))
             print(f'    {key:<11} {series[0]:9.1f} {a:9.1f} {b:9.1f} {np.nanmax(series):9.1f}'
                   f'  {growth:+.2f} %  {pass_fail(ok)}', flush=True)
-        step = max(1, int(round(60.0 / args.interval)))
-        shown = list(range(0, len(samples), step))
-        if shown[-1] != len(samples) - 1:
-            shown.append(len(samples) - 1)
+        shown = minute_samples(len(samples), args.interval)
         print('    every minute: t [s] ' + ' '.join(f'{times[i]:.0f}' for i in shown), flush=True)
         for key in NODES.values():
             print(f'      {key:<11} ' + ' '.join(
@@ -482,8 +492,7 @@ def report(args: argparse.Namespace, out: LaunchOutput, samples: list, run_dir: 
               if st else ''), flush=True)
     # the hypervisor's share: a step of a process on real-time priority is delayed by little
     # else than the virtual CPU itself not running
-    minute = [i for i, smp in enumerate(samples) if i % max(1, int(round(60.0 / args.interval)))
-              == 0 or i == len(samples) - 1]
+    minute = minute_samples(len(samples), args.interval)
     steal = [1e3 * (samples[b][2].get(STEAL, math.nan) - samples[a][2].get(STEAL, math.nan))
              for a, b in zip(minute, minute[1:])]
     if steal:

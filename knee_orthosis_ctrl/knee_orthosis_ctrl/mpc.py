@@ -583,18 +583,20 @@ class Mpc:
     def _solver_options(params: ControllerParams) -> dict[str, Any]:
         """The QP solver's casadi options.  ``error_on_fail``: a QP the solver could not solve
         raises, so a solved one needs no ``stats()`` call (see :meth:`_feedback`)."""
+        options: dict[str, Any]
         if params.qp_solver == 'osqp':
-            return {'osqp': {'verbose': False, 'max_iter': params.qp_max_iter, 'eps_abs': 1e-7,
-                             'eps_rel': 1e-7, 'polish': True},
-                    'warm_start_primal': True, 'warm_start_dual': True, 'error_on_fail': True}
-        if params.qp_solver == 'daqp':
+            options = {'osqp': {'verbose': False, 'max_iter': params.qp_max_iter, 'eps_abs': 1e-7,
+                                'eps_rel': 1e-7, 'polish': True},
+                       'warm_start_primal': True, 'warm_start_dual': True}
+        elif params.qp_solver == 'daqp':
             # DAQP's default primal tolerance (1e-6, on its internally normalised rows) let a
             # motor-torque row through 5e-4 outside its bound on a 3-minute walk, which the
             # solution check rejects (a failed step): 1e-8 keeps every row within the check
-            return {'daqp': {'primal_tol': DAQP_PRIMAL_TOLERANCE, 'iter_limit': params.qp_max_iter},
-                    'error_on_fail': True}
-        return {'printLevel': 'none', 'nWSR': params.qp_max_iter, 'error_on_fail': True,
-                'sparse': False}
+            options = {'daqp': {'primal_tol': DAQP_PRIMAL_TOLERANCE,
+                                'iter_limit': params.qp_max_iter}}
+        else:
+            options = {'printLevel': 'none', 'nWSR': params.qp_max_iter, 'sparse': False}
+        return {**options, 'error_on_fail': True}
 
     # -- warm start ----------------------------------------------------------------------------
     def reset(self) -> None:
