@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+from scipy.stats import theilslopes
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -107,6 +108,13 @@ class Listener:
     def span(self, topic: str) -> float:
         return self.got[topic][-1][0] - self.got[topic][0][0]
 
+    def interval(self, topic: str) -> float:
+        """The time between deliveries, as the Theil-Sen slope of arrival time over index: a
+        robust fit, so the first few messages, which DDS may deliver together once the
+        subscription side has matched too, do not bend it."""
+        arrivals = [t for t, _ in self.got[topic]]
+        return float(theilslopes(arrivals).slope)
+
     def spin_while(self, proc: subprocess.Popen[str], timeout: float = 60.0) -> None:
         deadline = time.monotonic() + timeout
         while proc.poll() is None and time.monotonic() < deadline:
@@ -146,10 +154,13 @@ def test_order_rate_and_topic_filter(bag: Path, listener: Listener, tmp_path: Pa
     assert listener.values('/mocap/events') == []  # filtered out
     assert listener.values('/clock') == []  # recorded /clock filtered out too
     expected = SPAN_S / rate
+    # the schedule: the interval between deliveries within 10 % of the bag's over the rate (a
+    # robust fit: the first deliveries may come together, CI saw 1.62 s of a 1.95 s span), and
+    # the whole span at most 0.4 s long (a loaded machine); the two rates differ by a factor 4
+    interval = listener.interval('/knee/joint_states')
+    assert interval == pytest.approx(DT_NS * 1e-9 / rate, rel=0.1), (interval, rate)
     span = listener.span('/knee/joint_states')
-    # the schedule within 10 % on the short side (the first delivery may be the slowest) and
-    # 0.4 s on the long side (a loaded machine); the two rates differ by a factor 4
-    assert 0.9 * expected <= span <= expected + 0.4, (span, expected)
+    assert span <= expected + 0.4, (span, expected)
 
 
 def test_start_offset_and_clock(bag: Path, listener: Listener, tmp_path: Path) -> None:
