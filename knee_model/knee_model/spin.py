@@ -131,6 +131,16 @@ def spin(node: Node, until: Callable[[], bool] | None = None,
                 node.get_logger().info(f'{PRIORITY_PARAM} {priority}: threads on SCHED_FIFO')
             else:
                 node.get_logger().warning(refused)
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     while node.context.ok() and not (until is not None and until()):
-        ex.spin_once(timeout_sec=slice_s)
+        try:
+            ex.spin_once(timeout_sec=slice_s)
+        except _rclpy.RCLError:
+            # a stop signal that shuts the context down between the check above and the
+            # executor's wait set ("the given context is not valid"): the same clean stop as
+            # one that comes during the wait (seen in CI with the SingleThreadedExecutor)
+            if node.context.ok():
+                raise
+            raise ExternalShutdownException() from None
     return ex

@@ -16,6 +16,9 @@ import time
 
 import pytest
 import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
@@ -83,6 +86,28 @@ def test_spin_ends_when_asked_and_runs_the_callbacks(kind: str,
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+@pytest.mark.parametrize('executor', [SingleThreadedExecutor, EventsExecutor])
+def test_a_stop_between_the_check_and_the_wait_is_a_clean_stop(executor: type) -> None:
+    """A stop signal shuts the context down: when that falls between spin's check of the context
+    and the executor's wait set, the SingleThreadedExecutor raised rclpy's RCLError ("the given
+    context is not valid"; CI saw a node exit 1 with it on SIGTERM).  ``until`` runs in that
+    window, so it can shut the context down there, every time."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = Node('spin_race_test', context=ctx)
+    ex = executor(context=ctx)
+    ex.add_node(node)
+
+    def stop_in_the_window() -> bool:
+        rclpy.shutdown(context=ctx)
+        return False
+    try:
+        with pytest.raises(ExternalShutdownException):
+            spin(node, until=stop_in_the_window, executor=ex)
+    finally:
+        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize('kind', ['events', 'single'])
