@@ -60,7 +60,7 @@ QP_PEERS = ('daqp', 'qpoases')
 def main() -> int:
     from knee_orthosis_ctrl.closed_loop import LoopStep, build_loop
     from knee_orthosis_ctrl.mpc import PHASES, IpoptMpc
-    from knee_orthosis_ctrl.simulate_cli import _default_input
+    from knee_mocap.recording import bundled_recording
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--mode', choices=('orthosis', 'healthy', 'assist'), default='orthosis')
@@ -79,7 +79,7 @@ def main() -> int:
     print('machine:', machine())
     t_build = time.perf_counter()
     # the closed loop of `knee simulate` (recording, plant, controller, the one loop engine)
-    setup = build_loop(args.mode, _default_input(), 'left', params_path=args.params,
+    setup = build_loop(args.mode, bundled_recording(), 'left', params_path=args.params,
                        stance=not args.no_stance)
     params, loop = setup.params, setup.loop
     ref, ctrl, model = loop.reference, loop.controller, loop.controller.model
@@ -131,7 +131,7 @@ def main() -> int:
     print(f'  tracking RMSE over the run: {rmse_deg(errors):.3f} deg', flush=True)
     # the same real-time iteration with the other QP solvers casadi offers (the QP is the tail)
     for solver in [s for s in QP_PEERS if s != params.qp_solver]:
-        peer = build_loop(args.mode, _default_input(), 'left', params_path=args.params,
+        peer = build_loop(args.mode, bundled_recording(), 'left', params_path=args.params,
                           stance=not args.no_stance,
                           params=setup.params.replace(qp_solver=solver))
         peer_ms: list[float] = []

@@ -166,7 +166,10 @@ def graph(rate_hz: float, workdir: Path) -> dict[str, object]:
     domain = os.environ.get('ROS_DOMAIN_ID', '0') or '0'
     proc = subprocess.run([sys.executable, '-m', 'knee_bringup.launcher', '--out', str(out),
                            '--fast-rate-hz', str(rate_hz), '--params', str(params),
-                           '--domain', domain],
+                           '--domain', domain,
+                           # the figures of the README: the reference subject, the leg in the
+                           # air (knee launch's defaults are the recording's subject and loads)
+                           '--reference-subject', '--no-stance'],
                           capture_output=True, text=True, timeout=600)
     stop.set()
     spinner.join(timeout=5)

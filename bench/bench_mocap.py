@@ -43,9 +43,9 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
-from knee_mocap.mocap_node import build_streams, bundled_recording
+from knee_mocap.mocap_node import build_streams
+from knee_mocap.recording import bundled_recording, load_recording
 from machine import describe
-from knee_mocap.recording import load_recording
 
 
 def machine_info() -> str:

@@ -36,8 +36,7 @@ import casadi as ca
 import numpy as np
 
 from knee_mocap.angles import compute_knee_angles
-from knee_mocap.mocap_node import bundled_recording
-from knee_mocap.recording import load_recording
+from knee_mocap.recording import bundled_recording, load_recording
 from knee_model import inputs
 from knee_model.compiled import FAST_FLAGS, compile_function, find_compiler
 from machine import describe

@@ -285,7 +285,11 @@ def soak(args: argparse.Namespace, work: Path) -> int:
     run_dir = work / f'run-{args.mode}'
     argv = launcher_argv() + ['--realtime', '--mode', args.mode, '--input', str(walk),
                               '--repeat', str(passes), '--out', str(run_dir),
-                              '--ready-timeout', '600']
+                              '--ready-timeout', '600',
+                              # the figures of the README and docs/graph.md: the reference
+                              # subject's knee (the tiled walk has no force plates: no ground
+                              # loads either way)
+                              '--reference-subject', '--no-stance']
     if args.priority is not None:
         argv += ['--priority', str(args.priority)]
     env = dict(os.environ)

@@ -13,6 +13,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>knee_model</exec_depend>
+  <exec_depend>knee_mocap</exec_depend>          <!-- closed_loop, controller_node: the recording, its angles and kinetics -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

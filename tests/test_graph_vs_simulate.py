@@ -33,6 +33,7 @@ from knee_bringup.graph import MODEL_STATUS_TOPIC, STATUS_TOPIC
 from knee_model.plant import COMMAND_TOPIC
 from knee_bringup.launcher import bundled_input
 from knee_bringup.recorder import jazzy_typestore
+from knee_bringup.run_inputs import resolve_run_inputs
 from knee_orthosis_ctrl.closed_loop import simulate
 from knee_orthosis_ctrl.params import load_controller_params
 
@@ -83,15 +84,21 @@ def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str], bo
     # offline first: it builds the C plant step and MPC into the on-disk cache synchronously, so
     # the model node (which swaps in its C step from a background build) integrates with the same
     # machine code from the first period on (the VM's last bits differ; docs/graph.md)
+    # the leg in the air: the reference subject; with the ground loads: the graph's defaults
+    # (the recording's own subject and loads, knee_bringup.run_inputs), the same offline
+    inputs = resolve_run_inputs(bundled_input(), 'left', reference_subject=not stance,
+                                stance=stance)
+    assert inputs.stance == stance and (inputs.own_subject is not None) == stance
     simulate(mode, bundled_input(), base / 'simulate', side='left', stance=stance,
-             params_path=params[1] if params else None)
+             params_path=params[1] if params else None, subject=inputs.subject())
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # two graphs at once on this machine (issue 15): each must be its own island, equal to
     # knee simulate; without isolation they took each other's messages
     procs = [subprocess.Popen(
         [sys.executable, '-m', 'knee_bringup.launcher', '--mode', mode, '--side', 'left',
-         '--out', str(base / name)] + (['--stance'] if stance else []) + params,
+         '--out', str(base / name)] + ([] if stance else ['--no-stance', '--reference-subject'])
+        + params,
         env=env, cwd=base, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         for name in ('launch', 'launch-twin')]
     logs = [p.communicate(timeout=300)[0] for p in procs]
@@ -107,7 +114,7 @@ def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str], bo
 @pytest.mark.parametrize('name', ['launch', 'launch-twin'])
 def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None:
     """Each of the two simultaneous runs holds its own frames only (293, not 586)."""
-    mode, launch, _, logs, stance = runs
+    mode, launch, offline, logs, stance = runs
     launch = launch.parent / name
     store = jazzy_typestore()
     msgs: dict[str, list] = {}
@@ -136,11 +143,16 @@ def test_bag_holds_one_command_per_tick_and_every_state(runs, name: str) -> None
                          for s in sorted(status, key=_stamp_ns)])
     assert np.allclose(sent, reported, rtol=0, atol=1e-9)
     # the controller prepares each next step between the steps (RTI's split, docs/controller.md):
-    # every step after the first uses its preparation (none fails here), whose time it reports
+    # every step after the first uses its preparation, whose time it reports, but where a QP
+    # prepared ahead failed and the step was prepared again from the measurement, as offline
+    # (the assist run with the recording's own subject: 1 such step, knee simulate's
+    # preparation_fallbacks; none in the other runs)
     values = [{kv.key: kv.value for kv in s.status[0].values} for s in sorted(status, key=_stamp_ns)]
     solved = [v for v in values if v['solver_ok'] == '1']
     assert len(solved) == len(values)
-    assert [v['prepared_ahead'] for v in values[1:]] == ['1'] * (len(values) - 1)
+    fallbacks = json.loads((offline / 'summary.json').read_text())['preparation_fallbacks']
+    assert fallbacks == (1 if mode == 'assist' else 0)
+    assert sum(v['prepared_ahead'] != '1' for v in values[1:]) == fallbacks
     assert all(float(v['prepare_time_ms']) > 0.0 for v in values)
     assert 'lock-step: 0 answers timed out' in logs[name]
     # the run's island, in the summary and in the bag's metadata (custom_data)
@@ -185,8 +197,16 @@ def test_graph_equals_simulate(runs, name: str) -> None:
     for key in ('knee_rmse_deg', 'knee_max_abs_error_deg', 'acl_tension_peak_n',
                 'contact_force_peak_n', 'contact_force_peak_bw', 'quadriceps_tension_peak_bw'):
         assert summary[key] == pytest.approx(offline_summary[key], rel=0.05, abs=0.05), key
-    # the loads in body weights are over the model subject's weight, the same in both runs
+    # the loads in body weights are over the model subject's weight, the same in both runs: the
+    # recording's own subject (74 kg) by default, the reference subject's 80.6 kg asked for
     assert summary['body_mass_kg'] == offline_summary['body_mass_kg'] > 0.0
+    assert summary['body_mass_kg'] == pytest.approx(74.0 if stance else 80.6)
+    assert summary['subject']['origin'] == offline_summary['subject']['origin'] == (
+        'recording' if stance else 'reference')
+    # and knee launch says so in its first lines
+    said = "[launch] the recording's own subject (74 kg, 1.76 m)"
+    assert (said in runs[3][name]) == stance, runs[3][name][:2000]
+    assert ('the ground loads from the force plates' in runs[3][name]) == stance
     # the patient's quadriceps: healthy by default, none in the orthosis's passive knee, the
     # weak patient's in assist mode
     assert summary['quadriceps_strength'] == offline_summary['quadriceps_strength'] == STRENGTH[mode]
@@ -221,8 +241,9 @@ def test_stance_loads_reach_the_graphs_plant(runs, name: str) -> None:
     """--stance: the model node's plant carries the foot's load as knee simulate --stance's
     does: in loading response the healthy knee's contact is over 2 body weights (thigh only:
     under 1 BW), the orthosis knee's over 1.2 BW (thigh only: about 0), the weak patient's knee
-    in assist mode, with its quadriceps at up to its 600 N limit and the orthosis carrying the
-    rest, over 1.2 BW too (measured 1.82, 1.70 BW), equal in both."""
+    in assist mode, with its quadriceps at up to its limit (a tenth of the healthy force) and the orthosis carrying the
+    rest, over 1.2 BW too (measured 1.85, 1.71 BW with the recording's own subject, the default;
+    1.82, 1.70 with the reference subject), equal in both."""
     mode, launch, offline, _, stance = runs
     cycles = json.loads((offline / 'summary.json').read_text())['cycle_windows_s']
     graph = _loading_response_contact_bw(launch.parent / name, cycles)

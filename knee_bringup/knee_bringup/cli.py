@@ -40,7 +40,7 @@ SUBCOMMANDS: dict[str, str] = {
     'angles': 'knee_mocap.angles_cli',
     'kinetics': 'knee_mocap.kinetics_cli',
     'kinematics': 'knee_model.kinematics_cli',
-    'simulate': 'knee_orthosis_ctrl.simulate_cli',
+    'simulate': 'knee_bringup.simulate_cli',
     'launch': 'knee_bringup.launcher',
     'replay': 'knee_bringup.replay',
     'report': 'knee_bringup.report',

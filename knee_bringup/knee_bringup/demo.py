@@ -1,17 +1,16 @@
 """``knee demo``: the whole ROS graph on the bundled walking recording, both modes, one report.
 
-    knee demo [--out DIR] [--input FILE] [--side left|right] [--subject FILE] [--no-stance]
-              [--no-animation]
+    knee demo [--out DIR] [--input FILE] [--side left|right]
+              [--subject FILE | --reference-subject] [--stance | --no-stance] [--no-animation]
 
 1. ``knee launch --mode healthy`` then ``knee launch --mode orthosis`` on the bundled
    vicon-pig-walk recording (separate processes on real DDS, fast mode on ``/clock``), each into
-   its own run directory (``DIR/healthy``, ``DIR/orthosis``: bag, timeseries, summary), with the
-   stance inputs (``--stance``: the foot's load from the force plates and the hip's motion in
-   the plant) and the recording's own subject (``DIR/subject.yaml``: ``knee subject`` on the
-   recording itself, its PROCESSING body mass, height and leg measurements and its joint
-   centres' mean thigh and shank lengths).  A recording without force plates for the side runs
-   without the stance inputs, one without the PROCESSING values with the reference subject;
-   the demo says so;
+   its own run directory (``DIR/healthy``, ``DIR/orthosis``: bag, timeseries, summary), with
+   what ``knee launch`` takes from the recording by default (:mod:`knee_bringup.run_inputs`):
+   the ground loads (the foot's load from the force plates and the hip's motion in the plant)
+   and the recording's own subject (``RUN/subject.yaml``: ``knee subject`` on the recording
+   itself).  A recording without force plates for the side runs without the ground loads, one
+   without the PROCESSING values with the reference subject; the launch says so;
 2. ``knee report`` on each, the orthosis one compared against the healthy one;
 3. a summary table printed, and ``DIR/summary.json`` holding both runs' summaries.
 
@@ -27,8 +26,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from knee_bringup import launcher, report
-from knee_bringup.fitting.subject import subject_from_static, write_subject
+from knee_bringup import launcher, report, run_inputs
 from knee_bringup.metrics import KNEE_ERROR_ROWS
 
 HELP = 'run the whole ROS graph on the bundled walking recording in healthy and orthosis mode'
@@ -69,12 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='recording (default: the bundled vicon-pig-walk C3D)')
     parser.add_argument('--side', choices=('left', 'right'), default='left',
                         help='knee of the recording to simulate (default left)')
-    parser.add_argument('--subject', type=Path, default=None, metavar='FILE',
-                        help="subject file (`knee subject`; default: the recording's own, from "
-                             'its PROCESSING values and joint centres)')
-    parser.add_argument('--no-stance', action='store_true',
-                        help='without the ground loads: stance simulated as a leg swinging in '
-                             'the air (default: the force plates\' load and the hip motion)')
+    run_inputs.add_arguments(parser)
     parser.add_argument('--no-animation', action='store_true',
                         help='skip the GIF animation in the reports')
 
@@ -99,42 +92,19 @@ def _sub_args(add: Callable[[argparse.ArgumentParser], None], argv: list[str]) -
     return parser.parse_args(argv)
 
 
-def recording_setup(input_path: Path | None, side: str, out: Path, want_stance: bool,
-                    subject: Path | None) -> tuple[list[str], list[str]]:
-    """The ``knee launch`` options the demo adds for a recording (``--stance``, ``--subject``)
-    and the notes to print where it cannot: the recording's own subject is written to
-    ``out/subject.yaml`` when ``subject`` is not given and the recording has the PROCESSING
-    values (else the reference subject); ``--stance`` when asked for and the recording has the
-    kinetics of ``side`` (force plates)."""
-    from knee_mocap.kinetics import compute_kinetics
-    from knee_mocap.recording import load_recording
-    path = launcher.bundled_input() if input_path is None else input_path
-    rec = load_recording(path)
-    argv: list[str] = []
-    notes: list[str] = []
-    if subject is None:
-        try:
-            own = subject_from_static(rec, name=Path(path).stem)
-        except ValueError as exc:
-            notes.append(f"{exc}: the reference subject is used (give one with --subject)")
-        else:
-            subject = write_subject(own, out / 'subject.yaml')
-            notes.append(f"the recording's own subject ({own.body_mass_kg:g} kg, {own.height_m:g} m) "
-                         f'-> {subject}')
-    if subject is not None:
-        argv += ['--subject', str(subject)]
-    if want_stance:
-        try:
-            sides = compute_kinetics(rec).joints.sides
-        except ValueError as exc:
-            sides, why = (), str(exc)
-        else:
-            why = f'{path}: no kinetics for the {side} side (force plates)'
-        if side in sides:
-            argv.append('--stance')
-        else:
-            notes.append(f'{why}: stance is simulated without the ground loads')
-    return argv, notes
+def pass_through(args: argparse.Namespace) -> list[str]:
+    """The demo's options that ``knee launch`` takes as they are (recording, side, subject,
+    ground loads)."""
+    argv = ['--side', args.side]
+    if args.input is not None:
+        argv += ['--input', str(args.input)]
+    if args.subject is not None:
+        argv += ['--subject', str(args.subject)]
+    if args.reference_subject:
+        argv.append('--reference-subject')
+    if args.stance is not None:
+        argv.append('--stance' if args.stance else '--no-stance')
+    return argv
 
 
 def format_summary(summaries: dict[str, dict]) -> str:
@@ -159,24 +129,26 @@ def format_summary(summaries: dict[str, dict]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run both modes through the ROS graph, report, print the summary."""
     out = free_out_dir(args.out).absolute()
-    out.mkdir(parents=True)
     started = time.monotonic()
-    try:
-        extra, notes = recording_setup(args.input, args.side, out, not args.no_stance, args.subject)
-    except BaseException:
-        if not any(out.iterdir()):
-            out.rmdir()                # a bad recording leaves no empty demo directory behind
-        raise
-    for note in notes:
-        print(f'knee demo: {note}', file=sys.stderr, flush=True)
+    input_path = (args.input or launcher.bundled_input()).expanduser().absolute()
+    if not input_path.is_file():
+        raise FileNotFoundError(f'{input_path}: input recording does not exist')
+    # the subject and the ground loads, once for both modes; a bad recording or subject file
+    # stops here, in one line, before the demo directory exists
+    inputs = run_inputs.inputs_from_args(args, input_path)
+    out.mkdir(parents=True)
+    extra = pass_through(args)
     summaries: dict[str, dict] = {}
     for mode in MODES:
         run_dir = out / mode
-        argv = ['--mode', mode, '--out', str(run_dir), '--side', args.side, *extra]
-        if args.input is not None:
-            argv += ['--input', str(args.input)]
+        argv = ['--mode', mode, '--out', str(run_dir), *extra]
         print(f'knee demo: launching the {mode} graph -> {run_dir}', file=sys.stderr, flush=True)
-        status = launcher.run(_sub_args(launcher.add_arguments, argv))
+        try:
+            status = launcher.run(_sub_args(launcher.add_arguments, argv), inputs)
+        except BaseException:
+            if not any(out.iterdir()):
+                out.rmdir()            # a bad recording leaves no empty demo directory behind
+            raise
         if status != 0:
             print(f'knee demo: the {mode} run failed (exit {status}); its files are in {run_dir}',
                   file=sys.stderr)

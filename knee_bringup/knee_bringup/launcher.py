@@ -63,22 +63,21 @@ from knee_bringup.graph import (
     build_graph,
     measurement_subscribers,
     node_command,
-    package_dir,
     resolve,
     runs_node_process,
 )
 from knee_model.plant import fits_orthosis
+from knee_model.subject import RUN_SUBJECT_FILE, Subject, run_subject_record, write_subject
 from knee_model.spin import PRIORITY_MAX
 from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunNetwork,
                                     check_domain, child_environment, environment_domain,
                                     lease_free_domain, set_launcher_environment)
+from knee_bringup import run_inputs
 from knee_bringup.preflight import check_params_file, check_run_inputs
 from knee_bringup.process_group import ProcessGroup
 from knee_bringup.recorder import DEFAULT_STORAGE_ID, STORAGE_IDS
 
 HELP = 'start the ROS graph as separate processes and record a bag'
-#: the bundled walking recording (knee_mocap/data, see its ATTRIBUTION.md).
-BUNDLED_INPUT = ('knee_mocap', 'data/PiG_Motion3_FF.c3d')
 #: silence that ends a run, s.  Longer than the DDS reliability repair cycle (Fast DDS: a 3 s
 #: heartbeat period): a message dropped in a burst (a full shared-memory queue) is only resent
 #: on the writer's next heartbeat, so writers must outlive the stream by about that much -- in
@@ -99,8 +98,9 @@ STOP_ORDER = ('mocap', 'controller', 'model', 'visualizer', 'recorder')
 
 
 def bundled_input() -> Path:
-    """Path of the bundled vicon-pig-walk recording."""
-    return package_dir(BUNDLED_INPUT[0]) / BUNDLED_INPUT[1]
+    """Path of the bundled vicon-pig-walk recording (knee_mocap/data, see its ATTRIBUTION.md)."""
+    from knee_mocap.recording import bundled_recording    # numpy and scipy: only when needed
+    return bundled_recording()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -111,9 +111,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='extra YAML parameters (node_name: ros__parameters: ...), '
                              'applied last')
-    parser.add_argument('--subject', type=Path, default=None, metavar='FILE',
-                        help='subject file (`knee subject`): the model (plant and the MPC\'s '
-                             'prediction) personalised to it; --params model_node fields win')
     parser.add_argument('--realtime', action='store_true',
                         help="replay at the recording's rate "
                              '(default: as fast as the graph keeps up)')
@@ -130,11 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='rosbag2 storage (default mcap)')
     parser.add_argument('--side', choices=('left', 'right'), default='left',
                         help='knee of the recording to simulate')
-    parser.add_argument('--stance', action='store_true',
-                        help="the foot's load at the ankle and the hip's motion in the plant and "
-                             "the MPC's preview, as knee simulate --stance (issue 9): the model "
-                             'node takes them from the mocap node, the controller previews the '
-                             "input's kinetics; the recording needs force plates for --side")
+    run_inputs.add_arguments(parser)
     parser.add_argument('--markers', action='store_true',
                         help='also start the RViz visualizer (MarkerArray on /knee/markers)')
     parser.add_argument('--measurement', choices=MEASUREMENTS, default='vicon',
@@ -173,7 +166,8 @@ class LaunchPlan:
     specs: tuple[NodeSpec, ...]
     #: the rosbag2 bag of the run (``--bag``; default ``out_dir/bag``).
     bag: Path | None = None
-    #: the subject file (``--subject``), if any.
+    #: the subject file of the run: ``--subject``, or the recording's own (``own_subject``, written
+    #: there when the run starts); None: the reference subject.
     subject: Path | None = None
     #: ``--domain`` (None: a domain chosen free for the run) and ``--network``.
     domain: int | None = None
@@ -181,6 +175,19 @@ class LaunchPlan:
     #: ``--stance``: the ground loads in the plant (and, in healthy mode, the knee moment
     #: compared with the recording's inverse dynamics in the summary).
     stance: bool = False
+    #: the subject made from the recording (:mod:`knee_bringup.run_inputs`), to be written to
+    #: ``subject``; None when the run has the user's file or the reference subject.
+    own_subject: Subject | None = None
+    #: what the run could not take from its recording (one line each, printed at the start).
+    notes: tuple[str, ...] = ()
+    #: the run's subject and ground loads in one line (``RunInputs.describe``).
+    inputs_line: str = ''
+
+    @property
+    def model_subject(self) -> Subject | Path | None:
+        """The subject as the model builders take it: the recording's own (before the run has
+        written it to ``subject``), the user's file, or None (the reference subject)."""
+        return self.own_subject if self.own_subject is not None else self.subject
 
     @property
     def model_params_file(self) -> Path:
@@ -207,16 +214,16 @@ def realtime_priority(priority: int | None, realtime: bool) -> int:
     return priority
 
 
-def make_plan(args: argparse.Namespace) -> LaunchPlan:
-    """Check the options (files exist, output new) and resolve the graph."""
+def make_plan(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = None) -> LaunchPlan:
+    """Check the options (files exist, output new) and resolve the graph.  ``inputs``: the
+    subject and ground loads already resolved for this recording and side (``knee demo``
+    resolves them once for both modes); default: from the options
+    (:func:`knee_bringup.run_inputs.resolve_run_inputs`)."""
     input_path = (args.input or bundled_input()).expanduser().absolute()
     if not input_path.is_file():
         raise FileNotFoundError(f'{input_path}: input recording does not exist')
     if args.params is not None:
         check_params_file(args.params)
-    subject = getattr(args, 'subject', None)
-    if subject is not None:
-        subject = subject.expanduser().absolute()
     if args.out is None:
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')
         out_dir = Path('out') / f'launch-{args.mode}-{stamp}'
@@ -254,7 +261,16 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
     priority = realtime_priority(getattr(args, 'priority', None), bool(args.realtime))
     # every value and the recording, as knee simulate checks them: a bad one stops here, in one
     # line naming the user's file and field, before any process starts
-    check_run_inputs(args.mode, input_path, args.side, args.params, subject)
+    subject_file = getattr(args, 'subject', None)
+    if subject_file is not None:
+        subject_file = subject_file.expanduser().absolute()
+    check_run_inputs(args.mode, input_path, args.side, args.params, subject_file)
+    if inputs is None:
+        # the IMU stream carries the thigh only: no loads to preview unless asked for
+        inputs = run_inputs.inputs_from_args(args, input_path,
+                                             loads_by_default=args.measurement == 'vicon')
+    subject = (out_dir / RUN_SUBJECT_FILE if inputs.own_subject is not None
+               else inputs.subject_file)
     # the controller previews the replayed recording (as knee simulate) when it follows Vicon
     reference_file = str(input_path) if args.measurement == 'vicon' else ''
     values = {'input': str(input_path), 'fast': not args.realtime,
@@ -263,13 +279,14 @@ def make_plan(args: argparse.Namespace) -> LaunchPlan:
               'wait_for_subscribers': waiting,
               'bag_path': str(bag), 'bag_format': args.bag_format,
               'side': args.side, 'mode': args.mode, 'measurement': args.measurement,
-              'stance': bool(getattr(args, 'stance', False)),
+              'stance': inputs.stance,
               'realtime_priority': priority}
     specs = tuple(resolve(graph, values))
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,
                       args.params.absolute() if args.params else None, specs, bag, subject,
-                      domain, network, bool(getattr(args, 'stance', False)))
+                      domain, network, inputs.stance, inputs.own_subject, inputs.notes,
+                      inputs.describe(out_dir))
 
 
 def write_model_params(plan: LaunchPlan) -> Path | None:
@@ -280,9 +297,11 @@ def write_model_params(plan: LaunchPlan) -> Path | None:
         data = yaml.safe_load(plan.params.read_text(encoding='utf-8')) or {}
         user = dict((data.get('model_node') or {}).get('ros__parameters') or {})
     values: dict = {}
-    if plan.subject is not None:
+    subject = plan.model_subject
+    if subject is not None:
         from knee_model.subject import load_subject, model_node_overrides
-        values.update(model_node_overrides(load_subject(plan.subject), plan.side))
+        values.update(model_node_overrides(
+            subject if isinstance(subject, Subject) else load_subject(subject), plan.side))
     if not values and not user:
         return None
     values.update(user)                            # an explicit --params field wins
@@ -353,10 +372,16 @@ def choose_network(plan: LaunchPlan) -> tuple[RunNetwork, DomainLease | None]:
     return RunNetwork(lease.domain_id, plan.network, 'free'), lease
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the graph; 0 after a complete run, non-zero when stopped or a node died."""
-    plan = make_plan(args)
+def run(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = None) -> int:
+    """Run the graph; 0 after a complete run, non-zero when stopped or a node died.
+    ``inputs``: as :func:`make_plan`'s."""
+    plan = make_plan(args, inputs)
+    for note in plan.notes:
+        print(f'[launch] {note}', flush=True)
+    print(f'[launch] {plan.inputs_line}', flush=True)
     plan.out_dir.mkdir(parents=True)
+    if plan.own_subject is not None and plan.subject is not None:
+        write_subject(plan.own_subject, plan.subject)
     network, lease = choose_network(plan)
     try:
         status = run_graph(plan, commands(plan, write_model_params(plan)),
@@ -547,9 +572,9 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_drive,
                                                     model_knee_params, quadriceps_strength)
-        knee_params = model_knee_params(plan.params, plan.subject, plan.side)
+        knee_params = model_knee_params(plan.params, plan.model_subject, plan.side)
         mass = knee_params.body_mass_kg
-        moment = (inverse_dynamics_knee_moment(plan.input, plan.side, plan.subject)
+        moment = (inverse_dynamics_knee_moment(plan.input, plan.side, plan.model_subject)
                   if plan.stance and plan.mode == 'healthy' else None)
         summary = bag_to_run_files(plan.bag_dir, plan.out_dir, mode=plan.mode,
                                    input_path=plan.input, side=plan.side, body_mass_kg=mass,
@@ -559,9 +584,7 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         print(f'[launch] run files not written: {exc}', flush=True)
         return status or 1
     extra: dict[str, object] = {'quadriceps_strength': quadriceps_strength(plan.mode, knee_params)}
-    if plan.subject is not None:
-        from knee_model.subject import load_subject
-        extra['subject'] = {'name': load_subject(plan.subject).name, 'file': str(plan.subject)}
+    extra['subject'] = run_subject_record(plan.model_subject, plan.out_dir)
     if network is not None:
         extra['ros_network'] = network.as_dict()
     summary.update(extra)

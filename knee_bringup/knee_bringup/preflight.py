@@ -124,10 +124,11 @@ def _has_model_section(path: Path) -> bool:
 
 
 def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None,
-                     subject: Path | None) -> None:
+                     subject: Any) -> None:
     """The values of the run, as ``knee simulate`` checks them before it simulates: the
-    controller parameters, the knee (the subject's, if any) and orthosis parameters of ``params``,
-    and the recording ``input_path``, which must load and hold the knee of ``side``."""
+    controller parameters, the knee (the subject's, if any: a ``knee subject`` file or a
+    ``knee_model.subject.Subject``) and orthosis parameters of ``params``, and the recording
+    ``input_path``, which must load and hold the knee of ``side``."""
     from knee_orthosis_ctrl.closed_loop import recording_subject
     from knee_orthosis_ctrl.params import load_controller_params
     load_controller_params(params, overrides={'mode': mode, 'side': side})
@@ -137,8 +138,8 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
         from knee_model.params import load_knee_params
         knee = load_knee_params(model_path)
     else:
-        from knee_model.subject import load_subject, subject_knee_params
-        subj = load_subject(subject)
+        from knee_model.subject import Subject, load_subject, subject_knee_params
+        subj = subject if isinstance(subject, Subject) else load_subject(subject)
         knee = subject_knee_params(subj, side, model_path)
     del knee
     if fits_orthosis(mode):
@@ -151,10 +152,8 @@ def check_recording(input_path: Path, side: str, subject: Mapping[str, Any] | No
     """The recording loads as the mocap node reads it: an accelerometer log as such (its IMU
     stream, ``--measurement imu``), any other file as ``knee simulate`` reads it (markers to knee
     angles, with the subject's measurements), which must hold the knee of ``side``."""
-    from knee_mocap.accel import read_accelerometer_log, sniff_accelerometer_log
-    with open(input_path, 'rb') as fh:
-        head = fh.read(4096)
-    if sniff_accelerometer_log(head.decode('utf-8', errors='replace')):
+    from knee_mocap.accel import is_accelerometer_log, read_accelerometer_log
+    if is_accelerometer_log(input_path):
         from knee_mocap.virtual_imu import imu_knee_angles
         imu_knee_angles(read_accelerometer_log(input_path), default_side=side)
         return

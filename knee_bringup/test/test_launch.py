@@ -416,6 +416,8 @@ def test_replay_waits_for_the_vicon_subscribers_that_exist(tmp_path, measurement
     assert vicon_subscribers == (3 if measurement == 'vicon' else 2)
     assert mocap.parameters['wait_for_subscribers'] == vicon_subscribers + monitor
     assert mocap.parameters['lockstep'] is True and mocap.parameters['fast'] is True
+    # the bundled walk's ground loads by default, but not for the IMU stream (the thigh only)
+    assert plan.stance == (measurement == 'vicon')
 
 
 def test_realtime_puts_the_control_chain_on_realtime_priority(tmp_path) -> None:

@@ -66,9 +66,13 @@ def test_model_params_personalise_both_nodes_and_params_win(subject_file: Path,
     argv = commands(plan, path)
     assert argv['model'][argv['model'].index(str(path)) - 1] == '--params-file'
     assert f'model_params_file:={path}' in argv['controller']
-    # without subject and model_node fields the package defaults serve: no file
-    plain = make_plan(_args(['--out', str(tmp_path / 'plain')]))
-    assert write_model_params(plain) is None
+    # the reference subject and no model_node fields: the package defaults serve, no file
+    plain = make_plan(_args(['--reference-subject', '--out', str(tmp_path / 'plain')]))
+    assert plain.subject is None and write_model_params(plain) is None
+    # by default the recording's own subject, written into the run directory when it starts
+    own = make_plan(_args(['--out', str(tmp_path / 'own')]))
+    assert own.subject == tmp_path / 'own' / 'subject.yaml' and own.own_subject is not None
+    assert own.own_subject.body_mass_kg == pytest.approx(74.0) and own.stance
 
 
 def test_bad_subject_file_is_refused_before_anything_starts(tmp_path: Path) -> None:
@@ -85,11 +89,12 @@ def test_launched_subject_run_equals_simulate_with_the_subject(subject_file: Pat
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     proc = subprocess.run(
         [sys.executable, '-m', 'knee_bringup.launcher', '--mode', 'healthy', '--side', 'left',
-         '--subject', str(subject_file), '--out', str(tmp_path / 'launch')],
+         '--subject', str(subject_file), '--no-stance', '--out', str(tmp_path / 'launch')],
         env=env, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     summary = json.loads((tmp_path / 'launch' / 'summary.json').read_text())
-    assert summary['subject']['file'] == str(subject_file.absolute())
+    assert summary['subject'] == {'name': load_subject(subject_file).name,
+                                  'file': str(subject_file.absolute()), 'origin': 'file'}
     simulate('healthy', bundled_input(), tmp_path / 'sim', side='left', subject=subject_file)
     simulate('healthy', bundled_input(), tmp_path / 'sim_default', side='left')
     q_graph = _column(tmp_path / 'launch' / 'timeseries.csv', 'knee_flexion_deg')

@@ -347,6 +347,17 @@ def sniff_accelerometer_log(head: str) -> bool:
     return False
 
 
+#: how much of a file :func:`is_accelerometer_log` reads, bytes.
+SNIFF_BYTES = 4096
+
+
+def is_accelerometer_log(path: str | Path) -> bool:
+    """:func:`sniff_accelerometer_log` on the start of the file ``path``."""
+    with open(path, 'rb') as fh:
+        head = fh.read(SNIFF_BYTES)
+    return sniff_accelerometer_log(head.decode('utf-8', errors='replace'))
+
+
 def _parse_header(lines: list[str], path: Path) -> tuple[dict[str, str], int]:
     meta: dict[str, str] = {}
     i = 0

@@ -200,11 +200,8 @@ def _is_accel_log(path: Path, fmt: str) -> bool:
         return True
     if fmt != 'auto':
         return False
-    from knee_mocap.accel import sniff_accelerometer_log
-
-    with open(path, 'rb') as fh:
-        head = fh.read(4096)
-    return sniff_accelerometer_log(head.decode('utf-8', errors='replace'))
+    from knee_mocap.accel import is_accelerometer_log
+    return is_accelerometer_log(path)
 
 
 def _accel_angles(path: Path) -> KneeAngles:

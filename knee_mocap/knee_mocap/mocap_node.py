@@ -39,20 +39,20 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass, field, fields
-from importlib.resources import files
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from knee_mocap.accel import (
-    AccelerometerLog, AccelerometerParams, AdcParams, Adxl335Params, calibrate_log_still, params_from_mapping,
-    read_accelerometer_log, sniff_accelerometer_log)
+    AccelerometerLog, AccelerometerParams, AdcParams, Adxl335Params, calibrate_log_still,
+    is_accelerometer_log, params_from_mapping, read_accelerometer_log)
 from knee_mocap.angles import METHODS, compute_knee_angles
 from knee_mocap.errors import MarkerError, SubjectError
 from knee_mocap.events import SIDES
 from knee_mocap.filters import DEFAULT_CUTOFF_HZ, DEFAULT_ORDER
-from knee_mocap.recording import DEFAULT_MAX_GAP_S, FORMATS, Recording, load_recording
+from knee_mocap.recording import (DEFAULT_MAX_GAP_S, FORMATS, Recording, bundled_recording,
+                                  load_recording)
 from knee_mocap.topics import KINETICS_TOPICS, LAB_FRAME
 from knee_mocap.virtual_imu import (
     DEFAULT_IMU_CUTOFF_HZ, VirtualImuConfig, imu_knee_angles, virtual_accelerometer_log)
@@ -69,7 +69,6 @@ NODE_FORMATS = FORMATS + ('accel',)
 IMU_SOURCES = ('virtual', 'none')
 
 
-BUNDLED_RECORDING = 'PiG_Motion3_FF.c3d'
 #: how long the replay waits, once every publisher has its subscribers, for the rest of the
 #: subscriptions the ROS graph shows on its topics to match (s)
 MATCH_GRACE_S = 3.0
@@ -77,16 +76,6 @@ MATCH_GRACE_S = 3.0
 #: node (the recorder) to show a matched subscription on every topic of the replay (s); then it
 #: starts with a warning naming the topics
 NODE_MATCH_TIMEOUT_S = 15.0
-
-
-def bundled_recording() -> Path:
-    """The walking sample shipped with the package (package data ``knee_mocap/data/``)."""
-    res = files('knee_mocap') / 'data' / BUNDLED_RECORDING
-    if res.is_file():
-        return Path(str(res))
-    # From the repository root with an editable install, 'knee_mocap' can resolve to the outer
-    # folder as a namespace package; the data then sit beside this module.
-    return Path(__file__).resolve().parent / 'data' / BUNDLED_RECORDING
 
 
 # ------------------------------------------------------------------------------ pure part
@@ -208,11 +197,8 @@ def build_streams(path: str | Path | None = None, fmt: str = 'auto', sides: Sequ
     bad = [s for s in sides if s not in SIDES]
     if bad or not sides:
         raise ValueError(f'sides must be a non-empty subset of {list(SIDES)}, got {list(sides)}')
-    if fmt == 'auto':
-        with open(path, 'rb') as fh:
-            head = fh.read(4096)
-        if sniff_accelerometer_log(head.decode('utf-8', errors='replace')):
-            fmt = 'accel'
+    if fmt == 'auto' and is_accelerometer_log(path):
+        fmt = 'accel'
     log: AccelerometerLog | None        # the accelerometer log (a file, or the virtual sensors)
     imu: Stream | None
     if fmt == 'accel':

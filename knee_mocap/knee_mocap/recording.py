@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, field
 from functools import lru_cache
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,20 @@ from knee_mocap.errors import ConfigError, FormatError, MarkerError, RecordingEr
 from knee_mocap.events import GaitEvent
 from knee_mocap.markersets import MarkerSet, SetMatch, recognise
 from knee_mocap.readers.base import RawRecording
+
+#: the walking sample shipped with the package (vicon-pig-walk, ``knee_mocap/data/``).
+BUNDLED_RECORDING = 'PiG_Motion3_FF.c3d'
+
+
+def bundled_recording() -> Path:
+    """The walking sample shipped with the package (package data ``knee_mocap/data/``)."""
+    res = files('knee_mocap') / 'data' / BUNDLED_RECORDING
+    if res.is_file():
+        return Path(str(res))
+    # From the repository root with an editable install, 'knee_mocap' can resolve to the outer
+    # folder as a namespace package; the data then sit beside this module.
+    return Path(__file__).resolve().parent / 'data' / BUNDLED_RECORDING
+
 
 FORMATS = ('auto', 'c3d', 'csv', 'trc', 'mat')
 

@@ -44,6 +44,29 @@ SIDES: tuple[str, ...] = ('left', 'right')
 SUBJECT_KEY = 'subject'
 
 
+#: the file a run writes its subject to when the subject was made from the recording itself.
+RUN_SUBJECT_FILE = 'subject.yaml'
+#: where a run's subject came from: a user's ``knee subject`` file, the recording itself (its
+#: PROCESSING values and joint centres), or the model's reference subject (``knee_model/config``).
+SUBJECT_ORIGINS = ('file', 'recording', 'reference')
+
+
+def run_subject_record(subject: Subject | str | Path | None, run_dir: str | Path
+                       ) -> dict[str, str | None]:
+    """What a run's ``summary.json`` says of its subject: ``name``, ``file`` (absolute) and
+    ``origin`` (:data:`SUBJECT_ORIGINS`).  A path is the user's file; a :class:`Subject` object is
+    one made in memory -- the recording's own, as ``knee simulate`` and ``knee launch`` make it
+    (a subject from a file is passed as its path) -- whose file is :data:`RUN_SUBJECT_FILE` in
+    ``run_dir`` (written by the run); None is the reference subject."""
+    if subject is None:
+        return {'name': 'reference', 'file': None, 'origin': 'reference'}
+    if isinstance(subject, Subject):
+        return {'name': subject.name, 'file': str(Path(run_dir).absolute() / RUN_SUBJECT_FILE),
+                'origin': 'recording'}
+    return {'name': load_subject(subject).name, 'file': str(Path(subject).absolute()),
+            'origin': 'file'}
+
+
 class SubjectFileError(ValueError):
     """Bad or incomplete subject data: the message names the file and the field."""
 

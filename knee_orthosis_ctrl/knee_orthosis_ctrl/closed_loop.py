@@ -826,7 +826,7 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
 
 def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str = 'left',
              params_path: str | Path | None = None, compile: bool = True,
-             t_end_s: float | None = None, subject: str | Path | None = None,
+             t_end_s: float | None = None, subject: Any = None,
              stance: bool = False) -> RunResult:
     """Run the closed loop on a recording and write the run directory ``out_dir`` (new).
 
@@ -834,9 +834,11 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
     the model node's, so the lock-step graph equals this run, docs/graph.md); ``False``: the
     casadi virtual machine for both.
 
-    ``subject``: a ``knee subject`` file; the plant and the controller's model are then the
-    subject's knee for ``side`` (:func:`build_model`), and ``summary.json`` records it under
-    ``subject`` (name and file; ``null`` without one).
+    ``subject``: a ``knee subject`` file, or a ``knee_model.subject.Subject`` made from the
+    recording (``knee simulate``'s default, written to ``subject.yaml`` in the run directory); the
+    plant and the controller's model are then the subject's knee for ``side``
+    (:func:`build_model`); None: the reference subject.  ``summary.json`` records it under
+    ``subject`` (:func:`knee_model.subject.run_subject_record`: name, file, origin).
 
     ``stance``: the foot's load and the hip's motion in the plant and the preview
     (:func:`build_loop`);
@@ -852,13 +854,15 @@ def simulate(mode: str, input_path: str | Path, out_dir: str | Path, side: str =
     setup = build_loop(mode, input_path, side, params_path, compile, t_end_s, subject,
                        stance=stance)
     setup.loop.run(setup.n_steps)
-    return write_run(out, setup, Path(input_path), side,
-                     None if subject is None else {'name': setup.subject.name,
-                                                   'file': str(subject)})
+    from knee_model.subject import RUN_SUBJECT_FILE, Subject, run_subject_record, write_subject
+    result = write_run(out, setup, Path(input_path), side, run_subject_record(subject, out))
+    if isinstance(subject, Subject):
+        write_subject(subject, out / RUN_SUBJECT_FILE)
+    return result
 
 
 def write_run(out: Path, setup: LoopSetup, input_path: Path, side: str,
-              subject_info: dict[str, str] | None = None) -> RunResult:
+              subject_info: dict[str, str | None] | None = None) -> RunResult:
     """Write the run directory of a loop that has been stepped (:func:`simulate`)."""
     loop = setup.loop
     ref = loop.reference
@@ -874,7 +878,7 @@ def _write_run(out: Path, mode: str, input_path: Path, side: str, params: Contro
                rows: list[dict[str, Any]], events: list, cycles: list[tuple[float, float]],
                controller: Controller, out_of_limits: int, binding_counts: dict[str, int],
                binding_phases: dict[str, list[float]],
-               subject_info: dict[str, str] | None = None,
+               subject_info: dict[str, str | None] | None = None,
                validity: dict[str, Any] | None = None,
                exogenous: dict[str, Any] | None = None) -> RunResult:
     columns = list(timeseries_columns(mode))

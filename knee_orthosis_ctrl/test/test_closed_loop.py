@@ -15,9 +15,9 @@ import pytest
 from knee_bringup.runfiles import load_run
 
 from knee_orthosis_ctrl.closed_loop import simulate
-from knee_orthosis_ctrl.simulate_cli import _default_input
+from knee_mocap.recording import bundled_recording
 
-BUNDLED = _default_input()
+BUNDLED = bundled_recording()
 #: the project's sample recordings (tests/data, see its PROVENANCE.md)
 DATA = Path(__file__).resolve().parents[2] / 'tests' / 'data'
 
@@ -221,7 +221,7 @@ def _tracking_with_old_states(stamped: bool | None) -> float:
     state (the controller brings it to its step's time); False: stamped as if current; None:
     states on time (the lock-step run)."""
     from knee_orthosis_ctrl.closed_loop import build_loop
-    setup = build_loop('orthosis', _default_input(), 'left')
+    setup = build_loop('orthosis', bundled_recording(), 'left')
     loop, ctl = setup.loop, setup.loop.controller
     dt = setup.params.dt_s
     if stamped is not None:

@@ -28,10 +28,10 @@ from knee_model import inputs
 
 from knee_orthosis_ctrl.closed_loop import build_loop, simulate, write_run
 from knee_orthosis_ctrl.run_summary import DRIFT_FIRST_CYCLES, DRIFT_LAST_CYCLES
-from knee_orthosis_ctrl.simulate_cli import _default_input
+from knee_mocap.recording import bundled_recording
 from knee_orthosis_ctrl.supervisor import SupervisorState
 
-BUNDLED = _default_input()
+BUNDLED = bundled_recording()
 #: per-cycle RMSE of each of the last 20 cycles within this of the first 5 cycles' mean (deg).
 DRIFT_TOLERANCE_DEG = 0.3
 #: the bundled walk's length: the stress walk jumps back every 293 frames at 100 Hz (s).

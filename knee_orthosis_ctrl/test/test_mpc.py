@@ -215,8 +215,8 @@ def test_daqp_and_qpoases_solve_the_same_qps_to_the_same_move() -> None:
     the speed limit 2.3 mm per step), also where the speed and range-of-motion limits bind
     (measured: 1.3e-13 m at most over the 293 steps)."""
     from knee_orthosis_ctrl.closed_loop import build_loop
-    from knee_orthosis_ctrl.simulate_cli import _default_input
-    setup = build_loop('orthosis', _default_input(), 'left', stance=True)
+    from knee_mocap.recording import bundled_recording
+    setup = build_loop('orthosis', bundled_recording(), 'left', stance=True)
     mpc = setup.loop.controller.mpc
     assert setup.params.qp_solver == 'daqp'
     twin = Mpc(mpc.problem.model, setup.params.replace(qp_solver='qpoases'), rom=mpc.problem.rom)

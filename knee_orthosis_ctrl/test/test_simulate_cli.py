@@ -64,9 +64,11 @@ def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
     Kutzner 2010: 2.5-3 BW) and a working quadriceps, where the leg swinging in the air gives
     under 1 BW of contact; the tracking stays within 1.5 deg."""
     air, stance = tmp_path / 'air', tmp_path / 'stance'
-    assert main(['simulate', '--mode', 'healthy', '--out', str(air), '--no-compile']) == 0
-    assert main(['simulate', '--mode', 'healthy', '--stance', '--out', str(stance),
-                 '--no-compile']) == 0
+    # the reference subject in both (the default is the recording's own: test_run_inputs.py)
+    assert main(['simulate', '--mode', 'healthy', '--no-stance', '--reference-subject', '--out',
+                 str(air), '--no-compile']) == 0
+    assert main(['simulate', '--mode', 'healthy', '--stance', '--reference-subject', '--out',
+                 str(stance), '--no-compile']) == 0
     summary = json.loads((stance / 'summary.json').read_text())
     assert summary['exogenous_inputs']['signals'][-3:] == [
         'ankle_force_anterior_n', 'ankle_force_proximal_n', 'ankle_moment_nm']
@@ -77,7 +79,7 @@ def test_stance_gives_the_plant_the_ground_load(tmp_path: Path) -> None:
     for contact_bw, _ in _loading_response_peaks_bw(air):
         assert contact_bw < 1.0
     # the peaks in body weights are over the model subject's weight (the reference subject's
-    # 80.6 kg without --subject)
+    # 80.6 kg with --reference-subject)
     assert summary['body_mass_kg'] == pytest.approx(80.6)
     assert summary['contact_force_peak_bw'] == pytest.approx(
         summary['contact_force_peak_n'] / (80.6 * 9.80665), rel=1e-12)
@@ -103,8 +105,8 @@ def weak_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     runs = {}
     for mode in ('healthy', 'assist'):
         runs[mode] = base / mode
-        assert main(['simulate', '--mode', mode, '--stance', '--params', str(params), '--out',
-                     str(runs[mode]), '--no-compile']) == 0
+        assert main(['simulate', '--mode', mode, '--stance', '--reference-subject', '--params',
+                     str(params), '--out', str(runs[mode]), '--no-compile']) == 0
     return runs
 
 

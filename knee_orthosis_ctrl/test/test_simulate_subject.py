@@ -107,7 +107,8 @@ def test_simulate_with_subject_on_the_bundled_walk(subject_file: Path, tmp_path:
     printed = capsys.readouterr().out
     assert rc == 0
     summary = json.loads((out / 'summary.json').read_text())
-    assert summary['subject'] == {'name': 'PiG_Calibration3_FF', 'file': str(subject_file)}
+    assert summary['subject'] == {'name': 'PiG_Calibration3_FF', 'file': str(subject_file),
+                                  'origin': 'file'}
     assert summary['cycles'] == 2 and summary['solver_failures'] == 0
     # the personalised knee is tracked as well as the default one (<= 1.5 deg, test_simulate_cli)
     assert summary['knee_rmse_deg'] <= 1.5
