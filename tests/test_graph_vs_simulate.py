@@ -87,7 +87,7 @@ def runs(request, tmp_path_factory) -> tuple[str, Path, Path, dict[str, str], bo
     # the leg in the air: the reference subject; with the ground loads: the graph's defaults
     # (the recording's own subject and loads, knee_bringup.run_inputs), the same offline
     inputs = resolve_run_inputs(bundled_input(), 'left', reference_subject=not stance,
-                                stance=stance)
+                                stance=None if stance else False, graph=True)
     assert inputs.stance == stance and (inputs.own_subject is not None) == stance
     simulate(mode, bundled_input(), base / 'simulate', side='left', stance=stance,
              params_path=params[1] if params else None, subject=inputs.subject())

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f'{input_path}: input recording does not exist')
     # the subject and the ground loads, once for both modes; a bad recording or subject file
     # stops here, in one line, before the demo directory exists
-    inputs = run_inputs.inputs_from_args(args, input_path)
+    inputs = launcher.graph_inputs(_sub_args(launcher.add_arguments, pass_through(args)), input_path)
     out.mkdir(parents=True)
     extra = pass_through(args)
     summaries: dict[str, dict] = {}

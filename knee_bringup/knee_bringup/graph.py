@@ -248,7 +248,9 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str, str]] = {
     'stance': ('bool', 'false', "the foot's load at the ankle and the hip's motion in the plant and "
                "the MPC's preview (issue 9; as knee simulate --stance): the model node reads "
                '/mocap/<side>/ankle_wrench and the hip rows, the controller the input\'s '
-               'kinetics'),
+               'kinetics; knee launch and knee simulate use them by default where the '
+               'recording has force plates, and the recording\'s own subject, which this file '
+               'cannot look into (false here, the reference subject)'),
     'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
     'realtime_priority': ('int', '0', f'SCHED_FIFO priority (1-{PRIORITY_MAX}) of the mocap, '
                           'model and controller nodes, for real-time replay (fast:=false; '

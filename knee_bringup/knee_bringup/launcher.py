@@ -73,7 +73,7 @@ from knee_bringup.isolation import (DEFAULT_NETWORK, NETWORKS, DomainLease, RunN
                                     check_domain, child_environment, environment_domain,
                                     lease_free_domain, set_launcher_environment)
 from knee_bringup import run_inputs
-from knee_bringup.preflight import check_params_file, check_run_inputs
+from knee_bringup.preflight import check_params_file, check_run_inputs, model_section_file
 from knee_bringup.process_group import ProcessGroup
 from knee_bringup.recorder import DEFAULT_STORAGE_ID, STORAGE_IDS
 
@@ -214,6 +214,20 @@ def realtime_priority(priority: int | None, realtime: bool) -> int:
     return priority
 
 
+def graph_inputs(args: argparse.Namespace, input_path: Path) -> run_inputs.RunInputs:
+    """The run's subject and ground loads from the options, as the ROS graph computes the
+    kinetics (:func:`knee_bringup.run_inputs.inputs_from_args`); the recording's own subject is
+    checked under the ``--params`` model_node fields as a subject file is, before any process
+    starts."""
+    # the IMU stream carries the thigh only: no loads to preview unless asked for
+    inputs = run_inputs.inputs_from_args(args, input_path,
+                                         loads_by_default=args.measurement == 'vicon', graph=True)
+    if inputs.own_subject is not None:
+        from knee_model.subject import subject_knee_params
+        subject_knee_params(inputs.own_subject, args.side, model_section_file(args.params))
+    return inputs
+
+
 def make_plan(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = None) -> LaunchPlan:
     """Check the options (files exist, output new) and resolve the graph.  ``inputs``: the
     subject and ground loads already resolved for this recording and side (``knee demo``
@@ -266,9 +280,7 @@ def make_plan(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = No
         subject_file = subject_file.expanduser().absolute()
     check_run_inputs(args.mode, input_path, args.side, args.params, subject_file)
     if inputs is None:
-        # the IMU stream carries the thigh only: no loads to preview unless asked for
-        inputs = run_inputs.inputs_from_args(args, input_path,
-                                             loads_by_default=args.measurement == 'vicon')
+        inputs = graph_inputs(args, input_path)
     subject = (out_dir / RUN_SUBJECT_FILE if inputs.own_subject is not None
                else inputs.subject_file)
     # the controller previews the replayed recording (as knee simulate) when it follows Vicon

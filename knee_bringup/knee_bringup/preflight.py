@@ -116,6 +116,12 @@ def check_params_file(path: Path, nodes: Sequence[str] = tuple(NODE_PARAMETER_NA
         check_parameter_names(params, known, f'{path}: {key}')
 
 
+def model_section_file(params: Path | None) -> Path | None:
+    """``params`` if it sets model node parameters (the knee and orthosis loaders read it), else
+    None (their package defaults)."""
+    return params if params is not None and _has_model_section(params) else None
+
+
 def _has_model_section(path: Path) -> bool:
     """Does the (checked) parameter file set model node parameters?"""
     data = yaml.safe_load(path.read_text(encoding='utf-8'))
@@ -132,7 +138,7 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
     from knee_orthosis_ctrl.closed_loop import recording_subject
     from knee_orthosis_ctrl.params import load_controller_params
     load_controller_params(params, overrides={'mode': mode, 'side': side})
-    model_path = params if params is not None and _has_model_section(params) else None
+    model_path = model_section_file(params)
     subj: Any = None
     if subject is None:
         from knee_model.params import load_knee_params

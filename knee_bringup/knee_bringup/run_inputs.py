@@ -82,12 +82,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def resolve_run_inputs(input_path: Path, side: str, subject_file: Path | None = None,
-                       reference_subject: bool = False, stance: bool | None = None
-                       ) -> RunInputs:
+                       reference_subject: bool = False, stance: bool | None = None,
+                       graph: bool = False) -> RunInputs:
     """The run's subject and ground loads (module doc).  ``stance``: None the default (with the
     loads where the recording has them), True required, False without.  The kinetics are those
-    the run computes: with the subject's Plug-in Gait measurements (its body mass), as
-    ``knee_orthosis_ctrl.closed_loop.recorded_reference`` does.  Raises ``ValueError`` naming the
+    the run computes: offline with the subject's Plug-in Gait measurements (its body mass), as
+    ``knee_orthosis_ctrl.closed_loop.recorded_reference`` does; in the ROS graph (``graph``)
+    from the recording's own PROCESSING values, as the mocap node and the controller's preview
+    compute them.  Raises ``ValueError`` naming the
     file when ``stance`` is True and the recording has no kinetics for ``side``; the recording's
     and the subject file's own errors as their loaders raise them."""
     from knee_mocap.accel import is_accelerometer_log
@@ -116,7 +118,8 @@ def resolve_run_inputs(input_path: Path, side: str, subject_file: Path | None = 
             notes.append(f'{exc}: the reference subject is used (give one with --subject)')
     if stance is False:
         return RunInputs(subject_file, own, False, tuple(notes))
-    loads, why = _ground_loads(rec, Path(input_path), side, subject_file or own)
+    loads, why = _ground_loads(rec, Path(input_path), side,
+                               None if graph else subject_file or own)
     if loads and why:
         notes.append(why)                  # with the loads, but some of the cycles lack them
     elif not loads:
@@ -126,7 +129,7 @@ def resolve_run_inputs(input_path: Path, side: str, subject_file: Path | None = 
     return RunInputs(subject_file, own, loads, tuple(notes))
 
 
-def _ground_loads(rec: Any, input_path: Path, side: str, subject: Subject | Path | None
+def _ground_loads(rec: Any, input_path: Path, side: str, subject: Subject | str | Path | None
                   ) -> tuple[bool, str]:
     """Whether the recording gives the foot's load of ``side`` (its kinetics, with ``subject``'s
     measurements), and what it lacks: why not, or, where it does, the frames of the side's full
@@ -137,7 +140,7 @@ def _ground_loads(rec: Any, input_path: Path, side: str, subject: Subject | Path
     from knee_model.inputs import ankle_load_shank
     from knee_model.subject import load_subject
     from knee_orthosis_ctrl.closed_loop import recording_subject
-    subj = load_subject(subject) if isinstance(subject, Path) else subject
+    subj = load_subject(subject) if isinstance(subject, (str, Path)) else subject
     try:
         kinetics = compute_kinetics(rec, recording_subject(subj).get('subject'))
     except ValueError as exc:
@@ -159,12 +162,14 @@ def _ground_loads(rec: Any, input_path: Path, side: str, subject: Subject | Path
 
 
 def inputs_from_args(args: argparse.Namespace, input_path: Path,
-                     loads_by_default: bool = True) -> RunInputs:
+                     loads_by_default: bool = True, graph: bool = False) -> RunInputs:
     """:func:`resolve_run_inputs` for the options of :func:`add_arguments` (and ``--side``);
-    ``loads_by_default`` False: without the ground loads unless ``--stance`` asks for them."""
+    ``loads_by_default`` False: without the ground loads unless ``--stance`` asks for them;
+    ``graph``: as the ROS graph computes the kinetics."""
     subject = getattr(args, 'subject', None)
     stance = getattr(args, 'stance', None)
     return resolve_run_inputs(input_path, args.side,
                               None if subject is None else subject.expanduser().absolute(),
                               bool(getattr(args, 'reference_subject', False)),
-                              False if stance is None and not loads_by_default else stance)
+                              False if stance is None and not loads_by_default else stance,
+                              graph)

@@ -41,7 +41,10 @@ ARGUMENTS = {'mode': ('str', 'healthy', 'healthy | orthosis | assist'),
             'false',
             "the foot's load at the ankle and the hip's motion in the plant and the MPC's preview "
             '(issue 9; as knee simulate --stance): the model node reads '
-            "/mocap/<side>/ankle_wrench and the hip rows, the controller the input's kinetics"),
+            "/mocap/<side>/ankle_wrench and the hip rows, the controller the input's kinetics; "
+            'knee launch and knee simulate use them by default where the recording has force '
+            "plates, and the recording's own subject, which this file cannot look into (false "
+            'here, the reference subject)'),
  'markers': ('bool', 'false', 'also start the RViz visualizer (MarkerArray on /knee/markers)'),
  'realtime_priority': ('int',
                        '0',

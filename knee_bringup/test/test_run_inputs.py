@@ -80,6 +80,28 @@ def test_a_recording_without_plates_or_processing_says_what_it_lacks() -> None:
         resolve_run_inputs(STAIRS_CSV, 'left', stance=True)
 
 
+def test_the_graph_takes_the_loads_as_its_nodes_compute_them(tmp_path: Path) -> None:
+    """A walk with force plates but no PROCESSING Bodymass, and a subject file that gives it:
+    offline (``knee simulate``) the kinetics take the file's mass, so the loads are on; the ROS
+    graph's mocap node and controller compute them from the recording alone, which cannot, so
+    ``knee launch`` runs without them and says why (and ``--stance`` there is a one-line error
+    before any process starts)."""
+    import ezc3d
+    c3d = ezc3d.c3d(str(bundled_recording()))
+    del c3d['parameters']['PROCESSING']['Bodymass']
+    walk = tmp_path / 'no_mass.c3d'
+    c3d.write(str(walk))
+    own = resolve_run_inputs(bundled_recording(), 'left').own_subject
+    assert own is not None
+    subject = write_subject(own, tmp_path / 'me.yaml')
+    assert resolve_run_inputs(walk, 'left', subject).stance                 # offline
+    graph = resolve_run_inputs(walk, 'left', subject, graph=True)
+    assert not graph.stance and len(graph.notes) == 1
+    assert 'no_mass.c3d' in graph.notes[0] and 'without the ground loads' in graph.notes[0]
+    with pytest.raises(ValueError, match='no_mass.c3d.*--stance needs them'):
+        resolve_run_inputs(walk, 'left', subject, stance=True, graph=True)
+
+
 def test_an_accelerometer_log_has_neither(tmp_path: Path) -> None:
     """An accelerometer log (``knee launch --measurement imu --input LOG``) holds no markers to
     make a subject from and no force plates: the reference subject, the leg in the air, both
