@@ -175,19 +175,21 @@ class LaunchPlan:
     #: ``--stance``: the ground loads in the plant (and, in healthy mode, the knee moment
     #: compared with the recording's inverse dynamics in the summary).
     stance: bool = False
-    #: the subject made from the recording (:mod:`knee_bringup.run_inputs`), to be written to
-    #: ``subject``; None when the run has the user's file or the reference subject.
-    own_subject: Subject | None = None
-    #: what the run could not take from its recording (one line each, printed at the start).
-    notes: tuple[str, ...] = ()
-    #: the run's subject and ground loads in one line (``RunInputs.describe``).
-    inputs_line: str = ''
+    #: the subject and ground loads resolved from the recording (:mod:`knee_bringup.run_inputs`):
+    #: the recording's own subject, written to ``subject`` when the run starts, and the notes
+    #: of what the recording lacked.
+    inputs: run_inputs.RunInputs = run_inputs.RunInputs(None, None, False)
+
+    @property
+    def own_subject(self) -> Subject | None:
+        """The subject made from the recording (None: the user's file or the reference one)."""
+        return self.inputs.own_subject
 
     @property
     def model_subject(self) -> Subject | Path | None:
         """The subject as the model builders take it: the recording's own (before the run has
         written it to ``subject``), the user's file, or None (the reference subject)."""
-        return self.own_subject if self.own_subject is not None else self.subject
+        return self.inputs.subject()
 
     @property
     def model_params_file(self) -> Path:
@@ -297,8 +299,7 @@ def make_plan(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = No
     return LaunchPlan(args.mode, input_path, out_dir, args.bag_format, bool(args.realtime),
                       args.side, args.measurement,
                       args.params.absolute() if args.params else None, specs, bag, subject,
-                      domain, network, inputs.stance, inputs.own_subject, inputs.notes,
-                      inputs.describe(out_dir))
+                      domain, network, inputs.stance, inputs)
 
 
 def write_model_params(plan: LaunchPlan) -> Path | None:
@@ -311,9 +312,8 @@ def write_model_params(plan: LaunchPlan) -> Path | None:
     values: dict = {}
     subject = plan.model_subject
     if subject is not None:
-        from knee_model.subject import load_subject, model_node_overrides
-        values.update(model_node_overrides(
-            subject if isinstance(subject, Subject) else load_subject(subject), plan.side))
+        from knee_model.subject import as_subject, model_node_overrides
+        values.update(model_node_overrides(as_subject(subject), plan.side))
     if not values and not user:
         return None
     values.update(user)                            # an explicit --params field wins
@@ -388,9 +388,9 @@ def run(args: argparse.Namespace, inputs: run_inputs.RunInputs | None = None) ->
     """Run the graph; 0 after a complete run, non-zero when stopped or a node died.
     ``inputs``: as :func:`make_plan`'s."""
     plan = make_plan(args, inputs)
-    for note in plan.notes:
+    for note in plan.inputs.notes:
         print(f'[launch] {note}', flush=True)
-    print(f'[launch] {plan.inputs_line}', flush=True)
+    print(f'[launch] {plan.inputs.describe(plan.out_dir)}', flush=True)
     plan.out_dir.mkdir(parents=True)
     if plan.own_subject is not None and plan.subject is not None:
         write_subject(plan.own_subject, plan.subject)

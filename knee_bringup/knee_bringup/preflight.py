@@ -144,8 +144,8 @@ def check_run_inputs(mode: str, input_path: Path, side: str, params: Path | None
         from knee_model.params import load_knee_params
         knee = load_knee_params(model_path)
     else:
-        from knee_model.subject import Subject, load_subject, subject_knee_params
-        subj = subject if isinstance(subject, Subject) else load_subject(subject)
+        from knee_model.subject import as_subject, subject_knee_params
+        subj = as_subject(subject)
         knee = subject_knee_params(subj, side, model_path)
     del knee
     if fits_orthosis(mode):

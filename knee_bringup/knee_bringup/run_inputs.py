@@ -138,9 +138,9 @@ def _ground_loads(rec: Any, input_path: Path, side: str, subject: Subject | str 
     from knee_mocap.events import detect_events, full_cycles
     from knee_mocap.kinetics import compute_kinetics
     from knee_model.inputs import ankle_load_shank
-    from knee_model.subject import load_subject
+    from knee_model.subject import as_subject
     from knee_orthosis_ctrl.closed_loop import recording_subject
-    subj = load_subject(subject) if isinstance(subject, (str, Path)) else subject
+    subj = None if subject is None else as_subject(subject)
     try:
         kinetics = compute_kinetics(rec, recording_subject(subj).get('subject'))
     except ValueError as exc:

@@ -51,6 +51,11 @@ RUN_SUBJECT_FILE = 'subject.yaml'
 SUBJECT_ORIGINS = ('file', 'recording', 'reference')
 
 
+def as_subject(subject: Subject | str | Path) -> Subject:
+    """``subject`` itself, or the subject file it names loaded (:func:`load_subject`)."""
+    return subject if isinstance(subject, Subject) else load_subject(subject)
+
+
 def run_subject_record(subject: Subject | str | Path | None, run_dir: str | Path
                        ) -> dict[str, str | None]:
     """What a run's ``summary.json`` says of its subject: ``name``, ``file`` (absolute) and
@@ -63,7 +68,7 @@ def run_subject_record(subject: Subject | str | Path | None, run_dir: str | Path
     if isinstance(subject, Subject):
         return {'name': subject.name, 'file': str(Path(run_dir).absolute() / RUN_SUBJECT_FILE),
                 'origin': 'recording'}
-    return {'name': load_subject(subject).name, 'file': str(Path(subject).absolute()),
+    return {'name': as_subject(subject).name, 'file': str(Path(subject).absolute()),
             'origin': 'file'}
 
 

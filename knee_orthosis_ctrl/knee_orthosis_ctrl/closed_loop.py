@@ -387,8 +387,8 @@ def model_knee_params(params_path: str | Path | None = None, subject: Any = None
     model_path = _model_params_path(params_path)
     if subject is None:
         return load_knee_params(model_path)
-    from knee_model.subject import Subject, load_subject, subject_knee_params
-    subj = subject if isinstance(subject, Subject) else load_subject(subject)
+    from knee_model.subject import as_subject, subject_knee_params
+    subj = as_subject(subject)
     return subject_knee_params(subj, side, model_path)
 
 
@@ -745,9 +745,9 @@ def inverse_dynamics_knee_moment(input_path: str | Path, side: str, subject: Any
     take it from here.  ``None`` when the recording has no kinetics for ``side``."""
     from knee_mocap.angles import compute_knee_angles
     from knee_mocap.recording import load_recording
-    from knee_model.subject import Subject, load_subject
+    from knee_model.subject import as_subject
 
-    subj = None if subject is None else subject if isinstance(subject, Subject) else load_subject(subject)
+    subj = None if subject is None else as_subject(subject)
     rec = load_recording(Path(input_path))
     angles = compute_knee_angles(rec, **recording_subject(subj))
     try:
@@ -784,9 +784,9 @@ def build_loop(mode: str, input_path: str | Path, side: str = 'left',
         params = load_controller_params(params_path, overrides={'mode': mode, 'side': side})
     subj = None
     if subject is not None:
-        from knee_model.subject import Subject, load_subject
+        from knee_model.subject import as_subject
         # before the recording: a bad file fails fast
-        subj = subject if isinstance(subject, Subject) else load_subject(subject)
+        subj = as_subject(subject)
     rec = load_recording(input_path)
     angles = compute_knee_angles(rec, **recording_subject(subj))
     if side not in angles.sides:
