@@ -12,7 +12,11 @@ Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
   call) and publishes ``/knee/joint_states`` (and ``/orthosis/joint_states`` in orthosis and
   assist mode) at
   ``publish_rate_hz``, stamped with the plant's time: each timer callback integrates whole publish
-  periods up to the node clock (``use_sim_time`` works; the plant never lags the clock);
+  periods up to the node clock (``use_sim_time`` works; the plant never lags the clock) and
+  publishes each period's state, a catch-up's too.  The plant's time 0 is the first measured
+  frame's stamp where the first tick comes at most ``max_catch_up_periods`` after it (a /clock
+  that matched after the frames, a busy start: the states still begin with the stream), else the
+  first tick's time;
 * ``lockstep: true`` (the fast replay of ``knee launch``, docs/graph.md): no timer.  The first
   measured frame starts the plant at its ``<side>_knee_flexion`` (clamped to
   [``initial_flexion_min_rad``, ``initial_flexion_max_rad``]), moving at that row's velocity (at
@@ -169,8 +173,12 @@ def make_node_class() -> type:
             self.frames_unloaded = 0                          # frames fed with no wrench
             self._warned_no_hip = False
             self._thigh_name = f'{side}_thigh_inclination'
-            self.pub_knee = self.create_publisher(JointState, KNEE_TOPIC, 10)
-            self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, 10) if fits_orthosis(mode) else None
+            self._max_catch_up = int(gp('max_catch_up_periods'))
+            # a catch-up publishes each of its periods' states: the queue holds all of them
+            depth = max(10, self._max_catch_up)
+            self.pub_knee = self.create_publisher(JointState, KNEE_TOPIC, depth)
+            self.pub_orth = self.create_publisher(JointState, ORTHOSIS_TOPIC, depth) \
+                if fits_orthosis(mode) else None
             self.pub_status = self.create_publisher(DiagnosticArray, MODEL_STATUS_TOPIC, 10)
             self._status_sent: tuple[int, int] | None = None     # (violations, stamp ns)
             cmd_topic = COMMAND_TOPIC[mode]
@@ -186,9 +194,9 @@ def make_node_class() -> type:
             self.commands_rejected = 0
             self.lockstep = bool(gp('lockstep'))
             self._q0_range = (float(gp('initial_flexion_min_rad')), float(gp('initial_flexion_max_rad')))
-            self._max_catch_up = int(gp('max_catch_up_periods'))
             self._period_ns = int(round(self.plant.substeps * self.plant.dt_s * 1e9))
             self._t0_ns: int | None = None      # plant time 0 on the node clock
+            self._first_frame_ns: int | None = None   # timer mode: the first measured frame's stamp
             self._periods = 0                    # publish periods integrated since then
             # lockstep: (stamp ns, angle, rate, hip velocity, wall time received)
             # lock-step frames: (stamp ns, thigh angle, thigh rate, hip velocity, intended knee
@@ -370,6 +378,8 @@ def make_node_class() -> type:
             if not self._feed(t_ns, angle, rate, hip, knee):
                 self.get_logger().warn(f'rejected {self._thigh_name} sample (not finite or out of order)',
                                        throttle_duration_sec=1.0)
+            elif self._first_frame_ns is None:
+                self._first_frame_ns = t_ns
 
         def _publish(self, pub: Any, rows: Any, out: dict[str, float], stamp: Any) -> None:
             names, pos, vel, eff = joint_rows(out, rows)
@@ -420,16 +430,27 @@ def make_node_class() -> type:
                                             throttle_duration_sec=1.0)
                     break
                 self._periods += 1
-            if out is not None:
-                self._publish_state(out)
+                self._publish_state(out)         # every period's state, a catch-up's too
+
+        def _start_ns(self, now: int) -> int:
+            """Timer mode: the plant's time 0.  The first measured frame's stamp when it is on
+            the node clock's time line and at most ``max_catch_up_periods`` back (the stream began
+            before the first tick: a /clock matched late, a busy start), else ``now``."""
+            first = self._first_frame_ns
+            if first is not None and 0 <= now - first <= self._max_catch_up * self._period_ns:
+                return first
+            return now
 
         def _on_timer(self) -> None:
             if not self.context.ok():
                 return                          # shutting down (SIGINT): nothing to publish to
             now = self.get_clock().now().nanoseconds
+            if now <= 0:
+                return                          # use_sim_time, no /clock yet
             if self._t0_ns is None or now < self._plant_stamp_ns() - self._period_ns:
-                self._t0_ns, self._periods = now, 0          # start (or the clock went back)
-                return
+                self._t0_ns, self._periods = self._start_ns(now), 0   # start (or the clock went back)
+                if self._t0_ns == now:
+                    return
             due = (now - self._plant_stamp_ns()) // self._period_ns
             if due <= 0:
                 return

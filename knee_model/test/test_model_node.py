@@ -302,16 +302,57 @@ def test_timer_mode_integrates_up_to_the_sim_clock() -> None:
         tick(1_010_000_000)
         tick(1_200_000_000)                   # a jump of 0.2 s = 50 periods of 4 ms
         stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in received]
-        assert stamps, 'no state published'
-        assert all(s % 4_000_000 == 0 for s in stamps)          # whole publish periods
-        assert stamps[-1] == 1_200_000_000                      # caught up with the clock
-        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+        # every period's state, those of the catch-up too: 1.004, 1.008, ..., 1.200 s
+        assert stamps == list(range(1_004_000_000, 1_200_000_001, 4_000_000))
         assert model.plant.time_s == pytest.approx(0.2, abs=1e-12)
         ex.shutdown()
         model.destroy_node()
         peer.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_timer_mode_starts_with_the_stream_when_the_clock_comes_late() -> None:
+    """use_sim_time: the measured stream's frames arrive from 1.00 s, but the node's first /clock
+    is 1.18 s (its clock subscription matched late, or its start was busy).  The plant's time 0 is
+    the first frame's stamp and every state from there is published (a CI run of ``knee launch
+    --realtime`` lost its first 18 states when time 0 was the first tick).  A first frame further
+    back than max_catch_up_periods is not a start: time 0 is the first tick."""
+    from rosgraph_msgs.msg import Clock
+    for first_clock_ns, t0_ns in ((1_180_000_000, 1_000_000_000), (1_600_000_000, 1_600_000_000)):
+        ctx = rclpy.context.Context()
+        rclpy.init(context=ctx)
+        try:
+            model, peer, ex = _model_and_peer(ctx, 'model_node_test_late_clock_peer',
+                                              use_sim_time=True, publish_rate_hz=100.0,
+                                              max_catch_up_periods=50)
+            received: list[JointState] = []
+            peer.create_subscription(JointState, KNEE_TOPIC, received.append, 100)
+            clock = peer.create_publisher(Clock, '/clock', 10)
+            vicon = peer.create_publisher(JointState, VICON_TOPIC, 100)
+            _wait_for_match(ex, clock)
+            _wait_for_match(ex, vicon)
+            for k in range(3):                     # frames at 1.00, 1.01, 1.02 s, no clock yet
+                msg = JointState()
+                msg.header.stamp.sec, msg.header.stamp.nanosec = 1, k * 10_000_000
+                msg.name, msg.position, msg.velocity = [model._thigh_name], [0.1], [0.0]
+                vicon.publish(msg)
+            _spin(ex, 0.3)
+            assert received == []                  # no clock: no tick, nothing published
+            for t_ns in (first_clock_ns, first_clock_ns + 20_000_000):
+                tick = Clock()
+                tick.clock.sec, tick.clock.nanosec = divmod(t_ns, 1_000_000_000)
+                clock.publish(tick)
+                _spin(ex, 0.3)
+            stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                      for m in received]
+            assert stamps == list(range(t0_ns + 10_000_000, first_clock_ns + 20_000_001,
+                                        10_000_000)), (first_clock_ns, stamps[:3])
+            ex.shutdown()
+            model.destroy_node()
+            peer.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
 
 
 def test_stance_lockstep_takes_each_frames_ankle_wrench_and_hip_motion() -> None:
