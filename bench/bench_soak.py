@@ -44,6 +44,13 @@ Frames and the controller
     frame lost (frames in the recording = frames published = Vicon messages in the bag) and 0
     controller timeouts.
 
+The hypervisor
+    The VM's steal time (``/proc/stat``: its virtual CPUs ready while the host ran something
+    else) per minute from the samples above, and every ``StealSampler.period_s`` (5 ms) per
+    virtual CPU on the wall clock of the ROS logs: each controller timeout the supervisor logged
+    is set against the steal ticks in the 40 ms around it, and against the chance that any 40 ms
+    window of the run holds steal (were the late steps the hypervisor's?).
+
 Scheduling
     ``knee launch --realtime`` runs the mocap, model and controller nodes on ``SCHED_FIFO``
     (priority ``knee_bringup.graph.REALTIME_PRIORITY``) where the machine allows it
@@ -165,6 +172,100 @@ def machine_steal_s() -> float:
         return int(fields[8]) / os.sysconf('SC_CLK_TCK')
     except (OSError, IndexError, ValueError):
         return math.nan
+
+
+class StealSampler:
+    """The VM's steal time, sampled every ``period_s`` on the wall clock of the ROS logs
+    (``time.time()``, CLOCK_REALTIME): every increase of a virtual CPU's steal counter
+    (``/proc/stat`` ``cpuN``, in clock ticks of 1 / SC_CLK_TCK s) as (wall time, cpu, ticks).
+
+    The counter moves in whole ticks (10 ms here), so a sample places a stall of the virtual CPU
+    to within a tick; that is enough to ask whether the controller's rare late steps come with
+    the hypervisor's steal or without it (issue 12)."""
+
+    def __init__(self, period_s: float = 0.005) -> None:
+        self.period_s = float(period_s)
+        self.tick_s = 1.0 / os.sysconf('SC_CLK_TCK')
+        self.events: list[tuple[float, int, int]] = []
+        self.t_start = math.nan
+        self.t_end = math.nan
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    @staticmethod
+    def read() -> dict[int, int]:
+        """cpu index -> steal ticks so far (empty where /proc/stat has none)."""
+        out: dict[int, int] = {}
+        try:
+            for line in Path('/proc/stat').read_text().splitlines():
+                if line.startswith('cpu') and line[3:4].isdigit():
+                    f = line.split()
+                    out[int(f[0][3:])] = int(f[8])
+        except (OSError, IndexError, ValueError):
+            return {}
+        return out
+
+    def start(self) -> None:
+        self.t_start = time.time()
+        self.thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+        self.t_end = time.time()
+
+    def _run(self) -> None:
+        last = self.read()
+        while not self._stop.wait(self.period_s):
+            now, t = self.read(), time.time()
+            for cpu, ticks in now.items():
+                d = ticks - last.get(cpu, ticks)
+                if d > 0:
+                    self.events.append((t, cpu, d))
+            last = now
+
+    def ticks_between(self, t0: float, t1: float) -> int:
+        return sum(d for t, _, d in self.events if t0 <= t <= t1)
+
+
+#: a late step's log line, and the window before it searched for the VM's steal (s): the step
+#: ran within its 10 ms period before the supervisor logged it, plus one steal tick of
+#: resolution and one sampling period on either side
+LATE_WINDOW_BEFORE_S = 0.030
+LATE_WINDOW_AFTER_S = 0.010
+_SUPERVISOR_TIMEOUT = re.compile(r'^\[controller\] \[WARN\] \[(\d+\.\d+)\].*supervisor: \w+ at '
+                                 r't=([\d.]+) s \(.*timeout')
+
+
+def late_steps_and_steal(log_lines: list[str], steal: StealSampler) -> list[str]:
+    """The report's lines on the controller's late steps against the VM's steal: for each
+    timeout the supervisor logged (its wall time), the steal ticks in the window around it,
+    and how often a window of that length holds steal at all over the run."""
+    late = [(float(m.group(1)), float(m.group(2))) for m in map(_SUPERVISOR_TIMEOUT.match, log_lines) if m]
+    span = steal.t_end - steal.t_start
+    window = LATE_WINDOW_BEFORE_S + LATE_WINDOW_AFTER_S
+    if not (span > 0) or not steal.events and not late:
+        return [f'steal sampled every {steal.period_s * 1e3:g} ms: no steal and no late step']
+    times = np.array([t for t, _, _ in steal.events])
+    # the chance that a window of this length, placed anywhere in the run, holds a steal tick
+    grid = np.arange(steal.t_start, steal.t_end - window, window)
+    held = np.searchsorted(times, grid + window) - np.searchsorted(times, grid) if times.size else 0 * grid
+    chance = float(np.mean(held > 0)) if grid.size else math.nan
+    with_steal = []
+    lines = [f'steal sampled every {steal.period_s * 1e3:g} ms over {span / 60:.1f} min: '
+             f'{sum(d for _, _, d in steal.events)} ticks of {steal.tick_s * 1e3:g} ms in '
+             f'{len(steal.events)} samples; a {window * 1e3:.0f} ms window holds steal '
+             f'{100 * chance:.2f} % of the time']
+    for wall, t_sim in late:
+        n = steal.ticks_between(wall - LATE_WINDOW_BEFORE_S, wall + LATE_WINDOW_AFTER_S)
+        with_steal.append(n > 0)
+        clock = time.strftime('%H:%M:%S', time.localtime(wall)) + f'.{int(wall % 1 * 1e3):03d}'
+        lines.append(f'    late step at t={t_sim:.3f} s (logged {clock}): {n} steal ticks in '
+                     f'[-{LATE_WINDOW_BEFORE_S * 1e3:.0f}, +{LATE_WINDOW_AFTER_S * 1e3:.0f}] ms')
+    if late:
+        lines.append(f'late steps with steal in their window: {sum(with_steal)} of {len(late)} '
+                     f'(by chance: {len(late) * chance:.2f} expected)')
+    return lines
 
 
 def node_rss(launcher_pid: int) -> dict[str, float]:
@@ -296,6 +397,8 @@ def soak(args: argparse.Namespace, work: Path) -> int:
     print(f'graph: {" ".join(argv)}', flush=True)
     print(f'RSS every {args.interval:g} s from the start of the replay', flush=True)
     t_launch = time.monotonic()
+    steal = StealSampler()
+    steal.start()
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env, cwd=str(work), start_new_session=True)
     out = LaunchOutput(proc, work / 'launch.log')
@@ -329,6 +432,7 @@ def soak(args: argparse.Namespace, work: Path) -> int:
         raise
     finally:
         out.thread.join(timeout=30)
+        steal.stop()
     wall = time.monotonic() - t_launch
     print(f'knee launch exited {code} after {wall:.0f} s of wall time (replay '
           f'{out.end_t - out.replay_t:.1f} s, from the mocap node\'s "replaying" line to its '
@@ -340,6 +444,8 @@ def soak(args: argparse.Namespace, work: Path) -> int:
         for line in out.errors + ['...'] + list(out.tail):
             print('    ' + line[:400], flush=True)
     report(args, out, samples, run_dir, frames, load_controller_params().rate_hz)
+    for line in late_steps_and_steal(out.log.read_text(encoding='utf-8').splitlines(), steal):
+        print(line, flush=True)
     return 0
 
 
