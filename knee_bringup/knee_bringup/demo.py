@@ -51,8 +51,6 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ('acl_tension_peak_n', 'ACL tension peak [N]', '{:.1f}'),
     ('knee_moment_rmse_nm_per_kg', 'knee moment RMSE vs inv. dynamics [N m/kg]', '{:.3f}'),
     ('strap_force_peak_n', 'strap force peak [N]', '{:.1f}'),
-    ('thigh_cuff_normal_force_peak_n', 'thigh cuff normal force peak [N]', '{:.1f}'),
-    ('thigh_shell_rotation_peak_deg', 'thigh shell rotation on the thigh peak [deg]', '{:.1f}'),
     ('screw_force_peak_n', 'screw force peak [N]', '{:.1f}'),
     ('motor_torque_peak_nm', 'motor torque peak [N m]', '{:.3f}'),
     ('motor_torque_rms_nm', 'motor RMS torque [N m]', '{:.3f}'),

@@ -87,8 +87,8 @@ def _write_bag(path: Path, mode: str) -> None:
                     msg, 'diagnostic_msgs/msg/DiagnosticArray')))
                 rec.write('/orthosis/joint_states', ns, _js(
                     t, [row[0] for row in ORTHOSIS_JOINTS],
-                    [q, 0.2, 10.0, 12.5, 0.003, 0.05, -0.004], vel=[0.0, 0.0, 50.0, 0.0, 0.0, 0.5, 0.0],
-                    eff=[2.0, -300.0 - i, 0.2, 4.95, 100.0, 40.0, -150.0 - 0.5 * i]))
+                    [q, 0.2, 10.0, 12.5, 0.003, -0.004], vel=[0.0, 0.0, 50.0, 0.0, 0.0, 0.0],
+                    eff=[2.0, -300.0 - i, 0.2, 4.95, 100.0, -150.0 - 0.5 * i]))
 
 
 @pytest.mark.parametrize('mode', ['healthy', 'orthosis'])
@@ -108,8 +108,7 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
     with (tmp_path / 'timeseries.csv').open(newline='') as fh:
         rows = list(csv.DictReader(fh))
     expected_cols = list(TIMESERIES_COLUMNS) + (
-        list(TIMESERIES_ORTHOSIS_COLUMNS) + ['motor_current_a', 'motor_voltage_v', 'thigh_shell_rotation_deg',
-                                             'thigh_cuff_normal_force_n'] if mode == 'orthosis' else [])
+        list(TIMESERIES_ORTHOSIS_COLUMNS) + ['motor_current_a', 'motor_voltage_v'] if mode == 'orthosis' else [])
     expected_cols += ['recorded_knee_flexion_deg', 'model_valid', 'knee_moment_nm',
                       'passive_knee_moment_nm', 'inverse_dynamics_knee_moment_nm_per_kg']
     assert list(rows[0]) == expected_cols + ['supervisor_state', 'supervisor_reason']
@@ -183,11 +182,6 @@ def test_bag_to_run_files_numbers(tmp_path: Path, mode: str) -> None:
         assert col['hinge_angle_deg'] == pytest.approx(q_deg, abs=1e-6)
         assert col['thigh_strap_displacement_mm'] == pytest.approx(3.0)
         assert col['motor_speed_rad_s'] == pytest.approx(50.0)
-        # the thigh_cuff row: the thigh shell's rotation on the femur, the more loaded cuff's force
-        assert col['thigh_shell_rotation_deg'] == pytest.approx(math.degrees(0.05))
-        assert col['thigh_cuff_normal_force_n'] == pytest.approx(40.0)
-        assert summary['thigh_shell_rotation_peak_deg'] == pytest.approx(math.degrees(0.05))
-        assert summary['thigh_cuff_normal_force_peak_n'] == pytest.approx(40.0)
         # peaks over the full gait cycles only (1.2 .. 2.9 s), never the whole run
         i = np.arange(N)
         t_wire = np.round(t * 1e9) * 1e-9           # the stamps' times, as the summary sees them

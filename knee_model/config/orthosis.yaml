@@ -60,9 +60,7 @@ model_node:
     #     Damping: assumed damping ratio ~0.3 of each strap with the orthosis mass (c = 2 zeta sqrt(k m)).
     thigh_strap_proximal_m: 0.20           # thigh cuff centre above the hinge
     thigh_strap_stiffness_n_m: 9000.0      # pistoning along the femur: two cuffs x 4.5 N/mm (upper Schiebl range)
-    thigh_strap_damping_n_s_m: 130.0       # zeta ~0.3 with 5.5 kg (the cuff pair, along and normal to the femur)
-    thigh_strap_spacing_m: 0.16            # distance between the two thigh cuffs (0.12 and 0.28 m above the hinge)
-    thigh_strap_normal_stiffness_n_m: 9000.0  # normal to the femur: two cuffs x 4.5 N/mm (as the pistoning); with the spacing the shell's rotation on the thigh
+    thigh_strap_damping_n_s_m: 130.0       # zeta ~0.3 with 5.5 kg
     shank_strap_distal_m: 0.20             # centre of the two shank straps below the hinge
     shank_strap_spacing_m: 0.12            # distance between the two shank straps (stiffness/damping below are for the pair)
     shank_strap_shear_stiffness_n_m: 2000.0   # pistoning along the tibia (Karlsson 330-1900 N/m per site, x~1)

@@ -133,8 +133,6 @@ class OrthosisParams:
     thigh_strap_proximal_m: float = 0.20
     thigh_strap_stiffness_n_m: float = 9000.0
     thigh_strap_damping_n_s_m: float = 130.0
-    thigh_strap_spacing_m: float = 0.16
-    thigh_strap_normal_stiffness_n_m: float = 9000.0
     shank_strap_distal_m: float = 0.20
     shank_strap_spacing_m: float = 0.12
     shank_strap_shear_stiffness_n_m: float = 2000.0
@@ -228,13 +226,8 @@ ORTHOSIS_PARAMETER_SPECS: dict[str, ParamSpec] = {
     'shank_shell_com_proximal_m': ParamSpec('shank shell COM, y (shank shell frame, negative = distal), m', *_X),
     'shank_shell_inertia_kg_m2': ParamSpec('shank shell inertia about its COM, kg*m^2', 0.0, 1.0),
     'thigh_strap_proximal_m': ParamSpec('thigh cuff centre above the hinge, m', 1e-3, 0.6),
-    'thigh_strap_stiffness_n_m': ParamSpec('thigh cuff pair stiffness along the femur (pistoning), N/m', 1.0, 1e9),
-    'thigh_strap_damping_n_s_m': ParamSpec('thigh cuff pair damping (along and normal to the femur), N*s/m',
-                                           0.0, 1e7),
-    'thigh_strap_spacing_m': ParamSpec('distance between the two thigh cuffs (about the cuff centre), m',
-                                       1e-3, 0.6),
-    'thigh_strap_normal_stiffness_n_m': ParamSpec('thigh cuff pair stiffness normal to the femur (with the '
-                                                  'spacing: the shell\'s rotation on the thigh), N/m', 1.0, 1e9),
+    'thigh_strap_stiffness_n_m': ParamSpec('thigh strap stiffness along the femur (pistoning), N/m', 1.0, 1e9),
+    'thigh_strap_damping_n_s_m': ParamSpec('thigh strap damping along the femur, N*s/m', 0.0, 1e7),
     'shank_strap_distal_m': ParamSpec('centre of the two shank straps below the hinge, m', 1e-3, 0.6),
     'shank_strap_spacing_m': ParamSpec('distance between the two shank straps, m', 0.0, 0.5),
     'shank_strap_shear_stiffness_n_m': ParamSpec('shank strap pair stiffness along the tibia (pistoning), N/m',
@@ -325,13 +318,10 @@ def _vec(x: float, y: float) -> ca.DM:
 class OrthosisLinkage:
     """Geometry of the orthosis: hinge, guide, rods, "patella" link, shank pin, straps.
 
-    Coordinates of the orthosis relative to the femur: ``theta`` (hinge flexion: the shank shell
-    relative to the thigh shell, rad), ``d_thigh`` (thigh-shell pistoning along the femur long
-    axis, m, + proximal) and ``phi_thigh`` (the thigh shell's rotation on the femur about the
-    thigh cuff centre, rad, + in the flexion sense: the cuffs' rotational compliance).  The drive
-    lives on the thigh shell, so the screw length depends on ``theta`` alone; the point functions
-    place the orthosis in the femur frame (m) through :meth:`thigh_shell_sx`.  ``*_sx`` methods
-    take casadi symbols; the plain methods take floats and return floats / numpy arrays.
+    Coordinates of the orthosis relative to the femur: ``theta`` (hinge flexion, rad) and
+    ``d_thigh`` (thigh-shell pistoning along the femur long axis, m, + proximal).  All point
+    functions take both and return femur-frame positions (m).  ``*_sx`` methods take casadi
+    symbols; the plain methods take floats and return floats / numpy arrays.
     """
 
     def __init__(self, params: OrthosisParams):
@@ -359,32 +349,25 @@ class OrthosisLinkage:
         self._f_th = ca.Function('hinge_angle', [s], [self.hinge_angle_sx(s)])
 
     # -- points ---------------------------------------------------------------------------
-    def thigh_shell_sx(self, point: Any, d_thigh: Any = 0.0, phi_thigh: Any = 0.0) -> Any:
-        """A point fixed to the thigh shell (given at its reference pose), in the femur frame:
-        turned by ``phi_thigh`` about the thigh cuff centre, then moved ``d_thigh`` along y."""
-        c = self.thigh_cuff_ref
-        return c + ca.mtimes(rot(-phi_thigh), point - c) + ca.vertcat(0.0, d_thigh)
+    def hinge_sx(self, d_thigh: Any = 0.0) -> Any:
+        """Hinge axis position (femur frame): reference position + pistoning along y."""
+        return self.hinge_ref + ca.vertcat(0.0, d_thigh)
 
-    def hinge_sx(self, d_thigh: Any = 0.0, phi_thigh: Any = 0.0) -> Any:
-        """Hinge axis position (femur frame)."""
-        return self.thigh_shell_sx(self.hinge_ref, d_thigh, phi_thigh)
-
-    def pin_sx(self, theta: Any, d_thigh: Any = 0.0, phi_thigh: Any = 0.0) -> Any:
+    def pin_sx(self, theta: Any, d_thigh: Any = 0.0) -> Any:
         """Shank-shell pin C (joint of the "patella" link with the shank shell)."""
-        return self.shell_point_sx(theta, d_thigh, self.pin_shell, phi_thigh)
+        return self.hinge_sx(d_thigh) + ca.mtimes(rot(-theta), self.pin_shell)
 
-    def rod_end_sx(self, s: Any, d_thigh: Any = 0.0, phi_thigh: Any = 0.0) -> Any:
+    def rod_end_sx(self, s: Any, d_thigh: Any = 0.0) -> Any:
         """Rod-end pin R (joint of the rods with the "patella" link) for screw length s."""
-        return self.thigh_shell_sx(self.mount_ref - s * self.guide_dir, d_thigh, phi_thigh)
+        return self.mount_ref - s * self.guide_dir + ca.vertcat(0.0, d_thigh)
 
-    def shank_cuff_sx(self, theta: Any, d_thigh: Any = 0.0, phi_thigh: Any = 0.0) -> Any:
+    def shank_cuff_sx(self, theta: Any, d_thigh: Any = 0.0) -> Any:
         """Centre of the shank cuff on the shank shell (femur frame)."""
-        return self.shell_point_sx(theta, d_thigh, self.shank_cuff_shell, phi_thigh)
+        return self.hinge_sx(d_thigh) + ca.mtimes(rot(-theta), self.shank_cuff_shell)
 
-    def shell_point_sx(self, theta: Any, d_thigh: Any, local: Any, phi_thigh: Any = 0.0) -> Any:
+    def shell_point_sx(self, theta: Any, d_thigh: Any, local: Any) -> Any:
         """A point given in the shank shell frame, in the femur frame."""
-        return self.thigh_shell_sx(self.hinge_ref + ca.mtimes(rot(-theta), local), d_thigh,
-                                   phi_thigh)
+        return self.hinge_sx(d_thigh) + ca.mtimes(rot(-theta), local)
 
     # -- loop closure -----------------------------------------------------------------------
     def loop_residual_sx(self, theta: Any, s: Any) -> Any:
@@ -457,17 +440,15 @@ class OrthosisLinkage:
             return float(fn(float(arr)))
         return np.array(fn.map(arr.size)(arr.reshape(1, -1))).ravel()
 
-    def points(self, theta_rad: float, d_thigh_m: float = 0.0,
-               phi_thigh_rad: float = 0.0) -> dict[str, np.ndarray]:
+    def points(self, theta_rad: float, d_thigh_m: float = 0.0) -> dict[str, np.ndarray]:
         """Named points (femur frame, m) for plotting and checks."""
         s = float(self.screw_length(theta_rad))
-        d, ph = d_thigh_m, phi_thigh_rad
         pts = {
-            'hinge': self.hinge_sx(d, ph), 'pin': self.pin_sx(theta_rad, d, ph),
-            'rod_end': self.rod_end_sx(s, d, ph),
-            'mount': self.thigh_shell_sx(self.mount_ref, d, ph),
-            'shank_cuff': self.shank_cuff_sx(theta_rad, d, ph),
-            'thigh_cuff': self.thigh_shell_sx(self.thigh_cuff_ref, d, ph),
+            'hinge': self.hinge_sx(d_thigh_m), 'pin': self.pin_sx(theta_rad, d_thigh_m),
+            'rod_end': self.rod_end_sx(s, d_thigh_m),
+            'mount': self.mount_ref + ca.vertcat(0.0, d_thigh_m),
+            'shank_cuff': self.shank_cuff_sx(theta_rad, d_thigh_m),
+            'thigh_cuff': self.thigh_cuff_ref + ca.vertcat(0.0, d_thigh_m),
         }
         return {k: np.array(ca.evalf(v)).ravel() for k, v in pts.items()}
 
@@ -769,22 +750,16 @@ class HingeKnee:
 
 # ---------------------------------------------------------------------------------------------
 ORTHOSIS_STATE_NAMES = ('knee_flexion_rad', 'knee_flexion_rate_rad_s', 'hinge_angle_rad',
-                        'hinge_rate_rad_s', 'thigh_strap_displacement_m', 'thigh_strap_rate_m_s',
-                        'thigh_shell_rotation_rad', 'thigh_shell_rotation_rate_rad_s')
+                        'hinge_rate_rad_s', 'thigh_strap_displacement_m', 'thigh_strap_rate_m_s')
 """State vector of :class:`OrthosisDynamics`: knee q, qdot first (as in KneeDynamics), then the
-orthosis hinge angle and rate (the shank shell relative to the thigh shell), the thigh shell's
-pistoning along the femur and its rate, and the thigh shell's rotation on the femur (about the
-thigh cuff centre, + in the flexion sense) and its rate.  Screw length, motor angle and speed
-follow from the hinge angle (rigid belt, screw and linkage)."""
-NX_ORTHOSIS = len(ORTHOSIS_STATE_NAMES)
+orthosis hinge angle and rate, then the thigh shell's pistoning along the femur and its rate.
+Screw length, motor angle and speed follow from the hinge angle (rigid belt, screw and linkage)."""
 
 ORTHOSIS_OUTPUT_NAMES = (
     'hinge_angle_rad', 'hinge_rate_rad_s', 'hinge_torque_nm', 'screw_length_m', 'screw_speed_m_s',
     'screw_force_n', 'motor_angle_rad', 'motor_torque_nm', 'motor_speed_rad_s', 'motor_power_w',
     'screw_power_w', 'motor_current_a', 'motor_voltage_v', 'motor_electrical_power_w',
-    'thigh_strap_displacement_m', 'thigh_strap_force_n', 'thigh_shell_rotation_rad',
-    'thigh_shell_rotation_rate_rad_s', 'thigh_cuff_moment_nm', 'thigh_cuff_normal_force_n',
-    'shank_strap_displacement_m',
+    'thigh_strap_displacement_m', 'thigh_strap_force_n', 'shank_strap_displacement_m',
     'shank_strap_normal_displacement_m', 'shank_strap_shear_force_n', 'shank_strap_normal_force_n',
     'shank_strap_force_n', 'cuff_sliding_m', 'strap_dissipation_w')
 
@@ -792,8 +767,7 @@ ORTHOSIS_OUTPUT_NAMES = (
 class OrthosisDynamics:
     """The passive knee moved by the orthosis (thesis section 6.4), same interface as KneeDynamics.
 
-    * state ``x`` = :data:`ORTHOSIS_STATE_NAMES` (8):
-      ``[q, qdot, theta, theta_dot, d, d_dot, phi, phi_dot]``,
+    * state ``x`` = :data:`ORTHOSIS_STATE_NAMES` (6): ``[q, qdot, theta, theta_dot, d, d_dot]``,
     * input ``u = [screw_length_setpoint_m]`` tracked by the drive's position loop inside the plant
       (motor speed and torque smoothly saturated at the motor's limits, set-point clamped to the
       stroke, elastic end stops at the stroke ends),
@@ -807,12 +781,10 @@ class OrthosisDynamics:
       under the strap loads), ``constraint_outputs`` (for the MPC), ``step``, ``outputs``,
       ``u_min``/``u_max`` (stroke), ``du_max`` (screw speed at the motor's maximum speed).
 
-    Coupling: the thigh shell moves on the femur along its long axis (pistoning) and turns on it
-    about the thigh cuff centre; it is tied to the femur by two cuffs, each a spring-damper with
-    stiffness along the femur and normal to it (so its rotation is held by the normal stiffness
-    times the spacing; its normal translation is held rigidly); the shank shell turns about the
-    hinge and is tied to the tibia by two straps, each a spring-damper with shear (along the
-    tibia) and normal stiffness.  The hinge sits at the offsets from the condyle
+    Coupling: the thigh shell moves on the femur only along its long axis (pistoning, thigh strap
+    spring-damper; rotation and normal motion are held by the two wide thigh cuffs); the shank
+    shell turns about the hinge and is tied to the tibia by two straps, each a spring-damper with
+    shear (along the tibia) and normal stiffness.  The hinge sits at the offsets from the condyle
     centre, so the knee's moving instantaneous centre makes the straps slide.
 
     ``knee``: a :class:`KneeTerms` model; by default the project's four-bar knee without muscles
@@ -840,41 +812,39 @@ class OrthosisDynamics:
         self.hinge_min_rad = float(self.linkage.hinge_angle(self.u_min))
         self.hinge_max_rad = float(self.linkage.hinge_angle(self.u_max))
         self.linkage.check_range(self.hinge_min_rad, self.hinge_max_rad)
-        self.nx, self.nu, self.nw = NX_ORTHOSIS, 1, inputs.NW
+        self.nx, self.nu, self.nw = 6, 1, inputs.NW
         self._static_solver: ca.Function | None = None
         self._build()
 
     # ------------------------------------------------------------------------------------
     def _build(self) -> None:
         p, lk, drv = self.params, self.linkage, self.drive
-        x, u, w = ca.SX.sym('x', NX_ORTHOSIS), ca.SX.sym('u', 1), inputs.symbol()
-        q, qd, th, thd, d, dd, ph, phd = (x[i] for i in range(NX_ORTHOSIS))
-        zo, zod = ca.vertcat(th, d, ph), ca.vertcat(thd, dd, phd)
+        x, u, w = ca.SX.sym('x', 6), ca.SX.sym('u', 1), inputs.symbol()
+        q, qd, th, thd, d, dd = (x[i] for i in range(6))
+        zo, zod = ca.vertcat(th, d), ca.vertcat(thd, dd)
         hip = ca.DM(self.knee.hip_position_m)
 
         # ---- orthosis bodies (femur frame) ----
         s = lk.screw_length_sx(th)
         ds = ca.jacobian(s, th)
+        shift = ca.vertcat(0.0, d)
         h0 = lk.hinge_ref
-        r_end = lk.rod_end_sx(s, d, ph)
-        pin = lk.pin_sx(th, d, ph)
+        r_end = lk.rod_end_sx(s, d)
+        pin = lk.pin_sx(th, d)
         link_dir = pin - r_end
-
-        def on_thigh_shell(anterior_m: float, proximal_m: float) -> Any:
-            return lk.thigh_shell_sx(h0 + ca.DM([anterior_m, proximal_m]), d, ph)
-        bodies = [      # body angles about +z: the thigh shell turns by -phi, the shank shell by -(theta + phi)
+        bodies = [
             Body('thigh_shell', p.thigh_shell_mass_kg, p.thigh_shell_inertia_kg_m2,
-                  on_thigh_shell(p.thigh_shell_com_anterior_m, p.thigh_shell_com_proximal_m), -ph),
+                  h0 + ca.DM([p.thigh_shell_com_anterior_m, p.thigh_shell_com_proximal_m]) + shift, 0.0 * d),
             Body('drive_unit', p.drive_unit_mass_kg, p.drive_unit_inertia_kg_m2,
-                  on_thigh_shell(p.drive_unit_com_anterior_m, p.drive_unit_com_proximal_m), -ph),
+                  h0 + ca.DM([p.drive_unit_com_anterior_m, p.drive_unit_com_proximal_m]) + shift, 0.0 * d),
             Body('battery', p.battery_mass_kg, p.battery_inertia_kg_m2,
-                  on_thigh_shell(p.battery_com_anterior_m, p.battery_com_proximal_m), -ph),
-            Body('rods', p.rods_mass_kg, 0.0, r_end, -ph),
+                  h0 + ca.DM([p.battery_com_anterior_m, p.battery_com_proximal_m]) + shift, 0.0 * d),
+            Body('rods', p.rods_mass_kg, 0.0, r_end, 0.0 * d),
             Body('patella_element', p.patella_element_mass_kg, p.patella_element_inertia_kg_m2,
                   0.5 * (r_end + pin), ca.atan2(link_dir[1], link_dir[0])),
             Body('shank_shell', p.shank_shell_mass_kg, p.shank_shell_inertia_kg_m2,
-                  lk.shell_point_sx(th, d, ca.DM([p.shank_shell_com_anterior_m, p.shank_shell_com_proximal_m]), ph),
-                  -(th + ph)),
+                  lk.shell_point_sx(th, d, ca.DM([p.shank_shell_com_anterior_m, p.shank_shell_com_proximal_m])),
+                  -th),
         ]
         m_o, f_o, t_o, v_o = lagrange_terms(bodies, zo, zod, w, hip, self.gravity_m_s2)
         # rotor + screw spin (axes in the sagittal plane: the femur's rotation adds no spin):
@@ -882,8 +852,8 @@ class OrthosisDynamics:
         j_rot = p.motor_rotor_inertia_kg_m2 + p.screw_inertia_kg_m2 / p.belt_ratio ** 2
         motor_speed = drv.gain_rad_m * ds * thd
         dds = ca.jacobian(ds, th)
-        m_o = m_o + ca.diag(ca.vertcat(j_rot * (drv.gain_rad_m * ds) ** 2, 0.0, 0.0))
-        f_o = f_o - ca.vertcat(j_rot * drv.gain_rad_m ** 2 * ds * dds * thd ** 2, 0.0, 0.0)
+        m_o = m_o + ca.diag(ca.vertcat(j_rot * (drv.gain_rad_m * ds) ** 2, 0.0))
+        f_o = f_o - ca.vertcat(j_rot * drv.gain_rad_m ** 2 * ds * dds * thd ** 2, 0.0)
         t_o = t_o + 0.5 * j_rot * motor_speed ** 2
 
         # ---- knee ----
@@ -898,33 +868,14 @@ class OrthosisDynamics:
         rel_a = tib_a - ref_a
         t_ax = ca.mtimes(rot(rel_a), ca.DM([0.0, 1.0]))     # tibia long axis (reference: femur y)
         n_ax = ca.mtimes(rot(rel_a), ca.DM([1.0, 0.0]))     # anterior normal
-        z, zd = ca.vertcat(q, th, d, ph), ca.vertcat(qd, thd, dd, phd)
+        z, zd = ca.vertcat(q, th, d), ca.vertcat(qd, thd, dd)
         # two shank straps (spacing apart about the cuff centre), each half of the pair's stiffness
         half = 0.5 * p.shank_strap_spacing_m
         cuffs = [lk.shell_point_sx(0.0, 0.0, ca.DM([0.0, -p.shank_strap_distal_m + o])) for o in (half, -half)]
         kt, kn, cs = (0.5 * p.shank_strap_shear_stiffness_n_m, 0.5 * p.shank_strap_normal_stiffness_n_m,
                       0.5 * p.shank_strap_damping_n_s_m)
-        # two thigh cuffs (spacing apart about the cuff centre), each half of the pair's stiffness
-        # along the femur (pistoning) and normal to it, and half its damping: the shank straps'
-        # model, so that the shell's rotation on the thigh is the normal stiffness times the
-        # spacing (at phi = 0 the pistoning spring alone)
-        v_strap: Any = 0.0
-        rayleigh: Any = 0.0
-        thigh_half = 0.5 * p.thigh_strap_spacing_m
-        kt_th, kn_th, c_th = (0.5 * p.thigh_strap_stiffness_n_m, 0.5 * p.thigh_strap_normal_stiffness_n_m,
-                              0.5 * p.thigh_strap_damping_n_s_m)
-        thigh_axial: Any = 0.0
-        thigh_normal = []
-        for o in (thigh_half, -thigh_half):
-            bone_pt = lk.thigh_cuff_ref + ca.DM([0.0, o])              # on the femur
-            delta_th = lk.thigh_shell_sx(bone_pt, d, ph) - bone_pt       # shell relative to the femur
-            e_a, e_n = delta_th[1], delta_th[0]
-            e_a_dot = ca.mtimes(ca.jacobian(e_a, z), zd)
-            e_n_dot = ca.mtimes(ca.jacobian(e_n, z), zd)
-            v_strap = v_strap + 0.5 * kt_th * e_a ** 2 + 0.5 * kn_th * e_n ** 2
-            rayleigh = rayleigh + 0.5 * c_th * (e_a_dot ** 2 + e_n_dot ** 2)
-            thigh_axial = thigh_axial + kt_th * e_a + c_th * e_a_dot
-            thigh_normal.append(kn_th * e_n + c_th * e_n_dot)
+        v_strap = 0.5 * p.thigh_strap_stiffness_n_m * d ** 2
+        rayleigh = 0.5 * p.thigh_strap_damping_n_s_m * dd ** 2
         # mean strap displacements and rates: 0.0, then casadi sums over the two straps
         dl_t: Any = 0.0
         dl_n: Any = 0.0
@@ -954,22 +905,19 @@ class OrthosisDynamics:
         tau_m = drv.servo_torque_sx(u[0], s, motor_speed)
         f_screw = drv.screw_force_sx(tau_m, motor_speed)
         f_stop = drv.end_stop_force_sx(s)
-        q_drive = ca.vertcat(0.0, (f_screw + f_stop) * ds, 0.0, 0.0)
+        q_drive = ca.vertcat(0.0, (f_screw + f_stop) * ds, 0.0)
 
         rhs = ca.vertcat(f_k, f_o) + q_strap + q_drive
         qdd = rhs[0] / m_k
-        od = ca.solve(m_o, rhs[1:4])
-        xdot = ca.vertcat(qd, qdd, thd, od[0], dd, od[1], phd, od[2])
+        od = ca.solve(m_o, rhs[1:3])
+        xdot = ca.vertcat(qd, qdd, thd, od[0], dd, od[1])
         self.f = ca.Function('f', [x, u, w], [xdot], ['x', 'u', 'w'], ['xdot'])
 
         # ---- outputs ----
         # forces on the bones (femur frame): the shank strap pulls the tibia toward the shell
         tibia_force = loads[0][0] + loads[1][0]
         shear_f, normal_f = ca.dot(tibia_force, t_ax), ca.dot(tibia_force, n_ax)
-        # the moment the shell puts on the femur through its cuffs, about the cuff centre, + in
-        # the sense of phi (flexion): the couple of the cuffs' normal forces (a cuff displaced
-        # anterior, e_n > 0, pushes the femur anterior; the upper cuff is the first)
-        thigh_moment = thigh_half * (thigh_normal[0] - thigh_normal[1])
+        thigh_f = p.thigh_strap_stiffness_n_m * d + p.thigh_strap_damping_n_s_m * dd
         sliding = delta - ca.vertcat(0.0, d)
         outs = {
             'hinge_angle_rad': th, 'hinge_rate_rad_s': thd, 'hinge_torque_nm': f_screw * ds,
@@ -980,10 +928,7 @@ class OrthosisDynamics:
             'motor_current_a': drv.motor_current_a(tau_m),
             'motor_voltage_v': drv.motor_voltage_v(tau_m, motor_speed),
             'motor_electrical_power_w': drv.motor_voltage_v(tau_m, motor_speed) * drv.motor_current_a(tau_m),
-            'thigh_strap_displacement_m': d, 'thigh_strap_force_n': thigh_axial,
-            'thigh_shell_rotation_rad': ph, 'thigh_shell_rotation_rate_rad_s': phd,
-            'thigh_cuff_moment_nm': thigh_moment,
-            'thigh_cuff_normal_force_n': ca.fmax(ca.fabs(thigh_normal[0]), ca.fabs(thigh_normal[1])),
+            'thigh_strap_displacement_m': d, 'thigh_strap_force_n': thigh_f,
             'shank_strap_displacement_m': dl_t, 'shank_strap_normal_displacement_m': dl_n,
             'shank_strap_shear_force_n': shear_f, 'shank_strap_normal_force_n': normal_f,
             'shank_strap_force_n': ca.sqrt(shear_f ** 2 + normal_f ** 2 + 1e-12),
@@ -1022,7 +967,7 @@ class OrthosisDynamics:
         self._f_energy = ca.Function('energy', [x, w], [t_o + v_o, v_strap + self._end_stop_energy(s), e_knee])
 
         # RK4 substep (the same step as KneeDynamics.rk4)
-        self._rk4 = rk4_function(self.f, NX_ORTHOSIS, 1, inputs.NW)
+        self._rk4 = rk4_function(self.f, 6, 1, inputs.NW)
 
     def _end_stop_energy(self, s: Any) -> Any:
         p = self.params
@@ -1084,7 +1029,7 @@ class OrthosisDynamics:
     def static_equilibrium(self, q_rad: float, w: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """State (at rest) and screw set-point holding the knee at q statically under gravity and
         femur pose w (its pose: rates and accelerations are ignored, :func:`knee_model.inputs.
-        at_rest`): solves qdd = thetadd = ddd = phidd = 0 for (theta, d, phi, u) by Newton's method, with
+        at_rest`): solves qdd = thetadd = ddd = 0 for (theta, d, u) by Newton's method, with
         continuation in q from extension if the direct solve fails.  A knee with muscles of its
         own (``knee_model.dynamics.AssistedKnee``) holds the pose it is in: the patient intends
         q (``intended_knee_flexion_rad`` = q, its rate 0), whatever ``w`` says."""
@@ -1099,10 +1044,10 @@ class OrthosisDynamics:
                 ww_q[inputs.INDEX['intended_knee_flexion_rad']] = q
             return ww_q
         if self._static_solver is None:
-            unk, qs, ws = ca.SX.sym('unk', 4), ca.SX.sym('q'), inputs.symbol()
-            xs = ca.vertcat(qs, 0.0, unk[0], 0.0, unk[1], 0.0, unk[2], 0.0)
-            acc = self.f(xs, unk[3], ws)
-            res = ca.Function('res', [unk, ca.vertcat(qs, ws)], [acc[1::2]])
+            unk, qs, ws = ca.SX.sym('unk', 3), ca.SX.sym('q'), inputs.symbol()
+            xs = ca.vertcat(qs, 0.0, unk[0], 0.0, unk[1], 0.0)
+            acc = self.f(xs, unk[2], ws)
+            res = ca.Function('res', [unk, ca.vertcat(qs, ws)], [ca.vertcat(acc[1], acc[3], acc[5])])
             # a guess outside the linkage's domain evaluates to NaN: solve() rejects that result
             # and tries the next guess, so casadi's own NaN warnings are only noise here
             self._static_solver = ca.rootfinder('static', 'newton', res,
@@ -1113,19 +1058,16 @@ class OrthosisDynamics:
         def solve(q: float, guess: list[float]) -> np.ndarray | None:
             ww = inputs_at(q)
             sol = np.array(solver(guess, np.r_[q, ww])).ravel()
-            if not np.all(np.isfinite(sol)) or not self.u_min - 0.01 <= sol[3] <= self.u_max + 0.01:
+            if not np.all(np.isfinite(sol)) or not self.u_min - 0.01 <= sol[2] <= self.u_max + 0.01:
                 return None
-            x = rest_state(q, sol)
-            if np.max(np.abs(np.array(self.f(x, sol[3], ww)).ravel())) > 1e-6:
+            x = np.array([q, 0.0, sol[0], 0.0, sol[1], 0.0])
+            if np.max(np.abs(np.array(self.f(x, sol[2], ww)).ravel())) > 1e-6:
                 return None
             return sol
 
-        def rest_state(q: float, sol: np.ndarray) -> np.ndarray:
-            return np.array([q, 0.0, sol[0], 0.0, sol[1], 0.0, sol[2], 0.0])
-
         def guess_for(q: float) -> list[float]:
             th = min(max(q, self.hinge_min_rad), self.hinge_max_rad)
-            return [th, 0.0, 0.0, float(self.linkage.screw_length(th))]
+            return [th, 0.0, float(self.linkage.screw_length(th))]
 
         sol = solve(q_rad, guess_for(q_rad))
         if sol is None:
@@ -1141,7 +1083,8 @@ class OrthosisDynamics:
             raise OrthosisEquilibriumError(
                 f'OrthosisDynamics: no static equilibrium at knee flexion {q_rad!r} rad '
                 '(beyond the stroke or the motor torque?)')
-        return rest_state(q_rad, sol), float(sol[3])
+        x = np.array([q_rad, 0.0, sol[0], 0.0, sol[1], 0.0])
+        return x, float(sol[2])
 
     def initial_state(self, q_rad: float, w: np.ndarray | None = None, rate_rad_s: float = 0.0
                       ) -> np.ndarray:
@@ -1153,7 +1096,7 @@ class OrthosisDynamics:
             h = 1e-4
             slope = (self.static_equilibrium(q_rad + h, w)[0] - self.static_equilibrium(q_rad - h, w)[0]) / (2 * h)
             x = x.copy()
-            x[1::2] = slope[0::2] * float(rate_rad_s)        # the rates of (q, theta, d, phi)
+            x[1::2] = slope[0::2] * float(rate_rad_s)        # the rates of (q, theta, d)
             x[1] = float(rate_rad_s)
         return x
 

@@ -106,7 +106,7 @@ def _held_outputs(m: OrthosisDynamics, qs_rad: np.ndarray) -> list[dict[str, flo
     out = []
     for q in qs_rad:
         x, u = m.static_equilibrium(float(q))
-        out.append({**m.outputs(x, u, inputs.zeros()), 'hinge_minus_knee_deg': math.degrees(x[2] + x[6] - q)})
+        out.append({**m.outputs(x, u, inputs.zeros()), 'hinge_minus_knee_deg': math.degrees(x[2] - q)})
     return out
 
 

@@ -91,9 +91,6 @@ ORTHOSIS_JOINTS: tuple[tuple[str, str, str | None, str | None], ...] = (
     # current (A)
     ('motor_winding', 'motor_voltage_v', None, 'motor_current_a'),
     ('thigh_strap', 'thigh_strap_displacement_m', None, 'thigh_strap_force_n'),
-    # addition (docs/graph.md): the thigh shell's rotation on the femur (rad, + flexion sense),
-    # its rate, and the normal force of the more loaded of its two cuffs (N)
-    ('thigh_cuff', 'thigh_shell_rotation_rad', 'thigh_shell_rotation_rate_rad_s', 'thigh_cuff_normal_force_n'),
     ('shank_strap', 'shank_strap_displacement_m', None, 'shank_strap_force_n'),
 )
 

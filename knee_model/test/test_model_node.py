@@ -154,7 +154,7 @@ def test_orthosis_mode_publishes_orthosis_states() -> None:
         assert model.commands_rejected == 2 and float(model.plant.u[0]) == u0
         assert len(orth) > 30 and len(knee) > 30
         assert list(orth[-1].name) == ['orthosis_hinge', 'ball_screw', 'motor', 'motor_winding', 'thigh_strap',
-                                       'thigh_cuff', 'shank_strap']
+                                       'shank_strap']
         assert list(knee[-1].name) == EXPECTED
         pos = dict(zip(orth[-1].name, orth[-1].position))
         assert model.plant.u_min <= pos['ball_screw'] <= model.plant.u_max

@@ -26,7 +26,6 @@ def hinge_knee(gravity: float | None = None) -> HingeKnee:
 
 def stiff(p: OrthosisParams, factor: float = 100.0) -> OrthosisParams:
     return p.replace(thigh_strap_stiffness_n_m=p.thigh_strap_stiffness_n_m * factor,
-                     thigh_strap_normal_stiffness_n_m=p.thigh_strap_normal_stiffness_n_m * factor,
                      shank_strap_shear_stiffness_n_m=p.shank_strap_shear_stiffness_n_m * factor,
                      shank_strap_normal_stiffness_n_m=p.shank_strap_normal_stiffness_n_m * factor)
 
@@ -38,8 +37,8 @@ def model() -> OrthosisDynamics:
 
 def test_interface_limits_and_state(model):
     p = model.params
-    assert (model.nx, model.nu, model.nw) == (8, 1, inputs.NW)
-    assert model.f.size_in(0) == (8, 1) and model.f.size_in(1) == (1, 1) and model.f.size_in(2) == (inputs.NW, 1)
+    assert (model.nx, model.nu, model.nw) == (6, 1, inputs.NW)
+    assert model.f.size_in(0) == (6, 1) and model.f.size_in(1) == (1, 1) and model.f.size_in(2) == (inputs.NW, 1)
     assert model.u_min == p.screw_stroke_min_m and model.u_max == p.screw_stroke_max_m
     # du_max from the motor speed (the lower of the drive's speed limit and the no-load speed),
     # belt ratio and lead
@@ -52,8 +51,7 @@ def test_interface_limits_and_state(model):
     assert y == pytest.approx([out[n] for n in model.constraint_output_names], rel=1e-12)
     for name in ('hinge_angle_rad', 'hinge_torque_nm', 'screw_length_m', 'screw_force_n', 'motor_angle_rad',
                  'motor_torque_nm', 'motor_speed_rad_s', 'thigh_strap_displacement_m', 'thigh_strap_force_n',
-                 'shank_strap_displacement_m', 'shank_strap_force_n', 'thigh_shell_rotation_rad',
-                 'thigh_cuff_moment_nm', 'thigh_cuff_normal_force_n'):
+                 'shank_strap_displacement_m', 'shank_strap_force_n'):
         assert name in out and math.isfinite(out[name])
 
 
@@ -69,7 +67,7 @@ def test_static_hold_against_potential_energy():
         h = 1e-5
 
         def pot(a):
-            return m.energy(np.array([a, 0, a, 0, 0, 0, 0, 0]), w)['total_j']
+            return m.energy(np.array([a, 0, a, 0, 0, 0]), w)['total_j']
         dv = (pot(q + h) - pot(q - h)) / (2 * h)
         assert out['hinge_torque_nm'] == pytest.approx(dv, rel=2e-3)
     # shank hanging vertically (thigh tilted forward by q): the knee's gravity moment vanishes
@@ -181,21 +179,19 @@ def test_f_is_smooth_for_the_mpc(model):
     """Jacobian of f exists, is finite and matches central differences (the MPC differentiates f)."""
     import casadi as ca
     x, u = model.initial_state(0.7), model.input_for_static(0.7)
-    x = x + np.array([0.01, 0.5, 0.02, -0.3, 0.001, 0.01, 0.01, 0.2])
+    x = x + np.array([0.01, 0.5, 0.02, -0.3, 0.001, 0.01])
     w = inputs.thigh(0.2, 1.0, -3.0)
-    xs, us, ws = ca.MX.sym('x', 8), ca.MX.sym('u', 1), ca.MX.sym('w', inputs.NW)
+    xs, us, ws = ca.MX.sym('x', 6), ca.MX.sym('u', 1), ca.MX.sym('w', inputs.NW)
     jac = ca.Function('j', [xs, us, ws], [ca.jacobian(model.f(xs, us, ws), ca.vertcat(xs, us))])
     j = np.array(jac(x, u, w))
     assert np.all(np.isfinite(j))
     z = np.concatenate([x, u])
-    nx = model.nx
-    for k in range(nx + 1):
+    for k in range(7):
         h = 1e-6 * max(1.0, abs(z[k]))
         zp, zm = z.copy(), z.copy()
         zp[k] += h
         zm[k] -= h
-        fd = (np.array(model.f(zp[:nx], zp[nx:], w)).ravel()
-              - np.array(model.f(zm[:nx], zm[nx:], w)).ravel()) / (2 * h)
+        fd = (np.array(model.f(zp[:6], zp[6:], w)).ravel() - np.array(model.f(zm[:6], zm[6:], w)).ravel()) / (2 * h)
         assert np.allclose(j[:, k], fd, rtol=1e-4, atol=1e-3 * (1 + np.abs(fd).max()))
 
 
@@ -225,39 +221,3 @@ def test_moving_femur_terms_match_the_driven_double_pendulum():
         assert mass == pytest.approx(j, rel=1e-12)
         expected = j * add + m * L * d * (add * math.cos(qq) - ad ** 2 * math.sin(qq)) + m * g * d * math.sin(a - qq)
         assert force == pytest.approx(expected, rel=1e-10, abs=1e-10)
-
-
-def test_thigh_shell_rotation_is_held_by_the_cuffs_normal_stiffness_times_the_spacing(model):
-    """The thigh shell turned by phi on the femur (no pistoning, at rest): each cuff is displaced
-    normal to the femur by (s/2) sin(phi), so the shell's moment on the femur is
-    k_n (s/2)^2 sin(phi) (k_n the pair's normal stiffness), the larger cuff force k_n/2 (s/2)
-    sin(phi), and the axial loads of the two cuffs cancel."""
-    p = model.params
-    half = 0.5 * p.thigh_strap_spacing_m
-    for phi in (-0.2, 0.01, 0.3):
-        x = np.zeros(model.nx)
-        x[6] = phi
-        out = model.outputs(x, model.u_min, ZERO_W)
-        assert out['thigh_shell_rotation_rad'] == phi
-        assert out['thigh_cuff_moment_nm'] == pytest.approx(
-            p.thigh_strap_normal_stiffness_n_m * half ** 2 * math.sin(phi), rel=1e-9)
-        assert out['thigh_cuff_normal_force_n'] == pytest.approx(
-            0.5 * p.thigh_strap_normal_stiffness_n_m * half * abs(math.sin(phi)), rel=1e-9)
-        assert abs(out['thigh_strap_force_n']) < 1e-9
-
-
-def test_stiff_thigh_cuffs_hold_the_shell_square_on_the_thigh():
-    """Holding the flexed leg against gravity, the thigh shell turns on the femur by the moment
-    its cuffs carry over their rotational stiffness; a hundred times stiffer cuffs turn it a
-    hundredth as far (the rigid-cuff limit)."""
-    base = load_orthosis_params()
-    soft = OrthosisDynamics(None, base, knee=hinge_knee())
-    hard = OrthosisDynamics(None, base.replace(
-        thigh_strap_normal_stiffness_n_m=100 * base.thigh_strap_normal_stiffness_n_m), knee=hinge_knee())
-    x_s, _ = soft.static_equilibrium(60 * DEG)
-    x_h, _ = hard.static_equilibrium(60 * DEG)
-    k_rot = base.thigh_strap_normal_stiffness_n_m * (0.5 * base.thigh_strap_spacing_m) ** 2
-    m_s = soft.outputs(x_s, soft.input_for_static(60 * DEG), ZERO_W)['thigh_cuff_moment_nm']
-    assert abs(x_s[6]) > 1e-3
-    assert m_s == pytest.approx(k_rot * math.sin(x_s[6]), rel=1e-6)
-    assert x_h[6] == pytest.approx(x_s[6] / 100, rel=0.05)

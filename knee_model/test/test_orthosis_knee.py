@@ -39,8 +39,7 @@ def test_static_holds_and_ligament_loads_balance_the_strap_forces(model):
 def test_ligament_wrench_consistent_in_motion_with_a_moving_femur(model):
     rng = np.random.default_rng(11)
     for _ in range(20):
-        x = model.initial_state(0.6) + rng.uniform([-0.4, -4, -0.4, -4, -0.01, -0.2, -0.1, -2],
-                                                   [0.8, 4, 0.8, 4, 0.01, 0.2, 0.1, 2])
+        x = model.initial_state(0.6) + rng.uniform([-0.4, -4, -0.4, -4, -0.01, -0.2], [0.8, 4, 0.8, 4, 0.01, 0.2])
         u = rng.uniform(model.u_min, model.u_max)
         w = inputs.thigh(*rng.uniform([-0.5, -3, -20], [0.6, 3, 20]))
         out = model.outputs(x, u, w)
@@ -83,7 +82,7 @@ def test_output_function_carries_the_knee_outputs_like_the_numeric_path(model):
     from knee_model.orthosis import equivalent_force
     rng = np.random.default_rng(3)
     for _ in range(5):
-        x = model.initial_state(0.8) + rng.uniform(-0.2, 0.2, 8) * np.array([1, 10, 1, 10, 0.05, 1, 0.5, 10])
+        x = model.initial_state(0.8) + rng.uniform(-0.2, 0.2, 6) * np.array([1, 10, 1, 10, 0.05, 1])
         u, w = rng.uniform(model.u_min, model.u_max), inputs.thigh(*rng.uniform([-0.5, -3, -20], [0.6, 3, 20]))
         out = model.outputs(x, u, w)
         vals = [np.array(v).ravel() for v in model._f_tibia_load(x, [u], w)]

@@ -43,7 +43,6 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 import numpy as np
 import yaml
 from knee_model import inputs
-from knee_model.orthosis import NX_ORTHOSIS
 from knee_model.plant import MODES, fits_orthosis, mode_model
 
 from knee_orthosis_ctrl.mpc import Mpc, MpcResult
@@ -65,7 +64,6 @@ KNEE_JOINT = 'knee_flexion'
 #: orthosis joint-state rows used for the orthosis states.
 HINGE_JOINT = 'orthosis_hinge'
 THIGH_STRAP_JOINT = 'thigh_strap'
-THIGH_CUFF_JOINT = 'thigh_cuff'
 NS_PER_S = 1_000_000_000
 
 
@@ -101,18 +99,17 @@ class StateAssembler:
     """The model state ``x`` from joint-state rows (as the controller receives them).
 
     Healthy (``KneeDynamics``, ``x = [q, qdot]``): ``knee_flexion`` position and velocity.
-    Orthosis (``OrthosisDynamics``, ``x = [q, qdot, theta, theta_dot, d, d_dot, phi, phi_dot]``):
-    the knee row, ``orthosis_hinge`` position/velocity, ``thigh_strap`` position (pistoning ``d``)
-    and ``thigh_cuff`` position/velocity (the thigh shell's rotation on the femur); the contract
-    publishes no strap velocity, so ``d_dot`` is the backward difference of ``d`` over the sample
-    times (0 for the first sample).
+    Orthosis (``OrthosisDynamics``, ``x = [q, qdot, theta, theta_dot, d, d_dot]``): the knee row,
+    ``orthosis_hinge`` position/velocity and ``thigh_strap`` position (pistoning ``d``); the
+    contract publishes no strap velocity, so ``d_dot`` is the backward difference of ``d`` over
+    the sample times (0 for the first sample).
     """
 
     def __init__(self, mode: str) -> None:
         if mode not in MODES:
             raise ValueError(f"state: mode '{mode}' not one of {', '.join(MODES)}")
         self.mode = mode
-        self.nx = 2 if mode == 'healthy' else NX_ORTHOSIS
+        self.nx = 2 if mode == 'healthy' else 6
         self._last_d: tuple[float, float] | None = None
 
     def assemble(self, t: float, knee: dict[str, tuple[float, float]],
@@ -124,18 +121,17 @@ class StateAssembler:
         if self.mode == 'healthy':
             return np.array([q, qd], dtype=float)
         orthosis = orthosis or {}
-        for name in (HINGE_JOINT, THIGH_STRAP_JOINT, THIGH_CUFF_JOINT):
+        for name in (HINGE_JOINT, THIGH_STRAP_JOINT):
             if name not in orthosis:
                 raise ValueError(f"state: joint '{name}' missing from /orthosis/joint_states")
         th, thd = orthosis[HINGE_JOINT]
         d = float(orthosis[THIGH_STRAP_JOINT][0])
-        ph, phd = orthosis[THIGH_CUFF_JOINT]
         dd = 0.0
         if self._last_d is not None and t > self._last_d[0]:
             dd = (d - self._last_d[1]) / (t - self._last_d[0])
         if self._last_d is None or t > self._last_d[0]:
             self._last_d = (t, d)
-        return np.array([q, qd, th, thd, d, dd, ph, phd], dtype=float)
+        return np.array([q, qd, th, thd, d, dd], dtype=float)
 
 
 @dataclass

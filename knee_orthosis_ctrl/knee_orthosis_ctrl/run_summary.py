@@ -109,14 +109,9 @@ TIMESERIES: tuple[Column, ...] = (
     Column('thigh_strap_force_n', 'N', 'thigh_strap_force_n', orthosis=True),
     Column('shank_strap_displacement_mm', 'mm', 'shank_strap_displacement_m', 1e3, orthosis=True),
     Column('shank_strap_force_n', 'N', 'shank_strap_force_n', orthosis=True),
-    # additions (orthosis mode): the motor's winding current and terminal voltage; the thigh
-    # shell's rotation on the femur and the larger of its two cuffs' normal forces
+    # additions (orthosis mode): the motor's winding current and terminal voltage
     Column('motor_current_a', 'A', 'motor_current_a', orthosis=True, contract=False),
     Column('motor_voltage_v', 'V', 'motor_voltage_v', orthosis=True, contract=False),
-    Column('thigh_shell_rotation_deg', 'deg', 'thigh_shell_rotation_rad', _DEG_PER_RAD,
-           orthosis=True, contract=False),
-    Column('thigh_cuff_normal_force_n', 'N', 'thigh_cuff_normal_force_n', orthosis=True,
-           contract=False),
     # additions: the recorded (unclipped) knee angle, the supervisor's state, the limits binding
     # in the first move (offline), whether the plant's sample is valid (knee_model.validity), the
     # supervisor's reason while it is not in normal operation
@@ -167,8 +162,6 @@ ORTHOSIS_PEAK_KEYS: dict[str, tuple[str, ...]] = {
     'motor_torque_peak_nm': ('motor_torque_nm',),
     'motor_speed_peak_rad_s': ('motor_speed_rad_s',),
     'motor_current_peak_a': ('motor_current_a',),
-    'thigh_shell_rotation_peak_deg': ('thigh_shell_rotation_deg',),
-    'thigh_cuff_normal_force_peak_n': ('thigh_cuff_normal_force_n',),
 }
 #: a sample is on the torque-speed envelope within this fraction of the available torque ...
 ENVELOPE_MARGIN = 0.03
