@@ -179,9 +179,11 @@ class StealSampler:
     (``time.time()``, CLOCK_REALTIME): every increase of a virtual CPU's steal counter
     (``/proc/stat`` ``cpuN``, in clock ticks of 1 / SC_CLK_TCK s) as (wall time, cpu, ticks).
 
-    The counter moves in whole ticks (10 ms here), so a sample places a stall of the virtual CPU
-    to within a tick; that is enough to ask whether the controller's rare late steps come with
-    the hypervisor's steal or without it (issue 12)."""
+    The counter is cumulative steal time in whole ticks (10 ms here): a stall of a few ms may
+    show no tick in its window, and a tick may be accounted up to a tick late.  So a late step
+    with steal in its window points at the hypervisor, while one without does not clear it; the
+    count against the chance of steal in any such window is what the report gives (issue 12).
+    The events are written to ``steal.csv`` beside the run with ``--keep``."""
 
     def __init__(self, period_s: float = 0.005) -> None:
         self.period_s = float(period_s)
@@ -227,12 +229,19 @@ class StealSampler:
     def ticks_between(self, t0: float, t1: float) -> int:
         return sum(d for t, _, d in self.events if t0 <= t <= t1)
 
+    def write_csv(self, path: Path) -> None:
+        """The steal events: wall time (s, the ROS logs' clock), virtual CPU, ticks."""
+        with path.open('w', encoding='utf-8') as fh:
+            fh.write('wall_time_s,cpu,ticks\n')
+            for t, cpu, d in self.events:
+                fh.write(f'{t:.6f},{cpu},{d}\n')
 
-#: a late step's log line, and the window before it searched for the VM's steal (s): the step
+
+#: a late step's log line, and the window around it searched for the VM's steal (s): the step
 #: ran within its 10 ms period before the supervisor logged it, plus one steal tick of
-#: resolution and one sampling period on either side
+#: accounting lag and one sampling period on either side
 LATE_WINDOW_BEFORE_S = 0.030
-LATE_WINDOW_AFTER_S = 0.010
+LATE_WINDOW_AFTER_S = 0.015
 _SUPERVISOR_TIMEOUT = re.compile(r'^\[controller\] \[WARN\] \[(\d+\.\d+)\].*supervisor: \w+ at '
                                  r't=([\d.]+) s \(.*timeout')
 
@@ -446,6 +455,8 @@ def soak(args: argparse.Namespace, work: Path) -> int:
     report(args, out, samples, run_dir, frames, load_controller_params().rate_hz)
     for line in late_steps_and_steal(out.log.read_text(encoding='utf-8').splitlines(), steal):
         print(line, flush=True)
+    if args.keep:
+        steal.write_csv(work / 'steal.csv')
     return 0
 
 

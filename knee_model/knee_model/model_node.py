@@ -15,8 +15,8 @@ Thin shell around :class:`knee_model.plant.Plant` (CONTRACT.md):
   periods up to the node clock (``use_sim_time`` works; the plant never lags the clock) and
   publishes each period's state, a catch-up's too.  The plant's time 0 is the first measured
   frame's stamp where the first tick comes at most ``max_catch_up_periods`` after it (a /clock
-  that matched after the frames, a busy start: the states still begin with the stream), else the
-  first tick's time;
+  that matched after the frames, a busy start: the states still begin with the stream, though a
+  catch-up integrates its periods with the latest frame's inputs), else the first tick's time;
 * ``lockstep: true`` (the fast replay of ``knee launch``, docs/graph.md): no timer.  The first
   measured frame starts the plant at its ``<side>_knee_flexion`` (clamped to
   [``initial_flexion_min_rad``, ``initial_flexion_max_rad``]), moving at that row's velocity (at
