@@ -130,6 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f'knee {name}: interrupted', file=sys.stderr)
         return 128 + (stop.signum or signal.SIGINT)
+    except ImportError:
+        if stop.signum is None:
+            raise
+        # the stop landed inside an extension module's initialisation, which turns any exception
+        # into ImportError('initialization failed') (scipy's HiGHS bindings, in a CI run)
+        print(f'knee {name}: interrupted', file=sys.stderr)
+        return 128 + stop.signum
     except (ValueError, OSError, KeyError) as exc:
         if debug:
             raise

@@ -351,3 +351,31 @@ def test_a_stop_python_cannot_raise_still_stops_the_node_quietly(tmp_path: Path,
                           text=True, timeout=60)
     assert done.returncode == 0, done
     assert done.stdout == '' and done.stderr == '', done
+
+
+def test_a_stop_inside_an_extension_modules_initialisation_is_an_interruption(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """SIGINT while an extension module initialises: the handler's exception comes out of the
+    import as ``ImportError('initialization failed')`` (CPython / pybind11 turn whatever the init
+    raised into that; scipy's HiGHS bindings in a CI run, which then printed a traceback).  The
+    command reports the interruption and exits 130; an ImportError without a stop is not hidden."""
+    import importlib
+
+    def import_with_a_stop(name: str) -> None:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)      # the real handler runs here
+            time.sleep(1.0)
+        except KeyboardInterrupt as exc:
+            raise ImportError('initialization failed') from exc
+        raise AssertionError('the SIGINT handler did not run')
+
+    monkeypatch.setattr(importlib, 'import_module', import_with_a_stop)
+    assert knee_main(['launch']) == 130
+    err = capsys.readouterr().err
+    assert 'knee launch: interrupted' in err and 'Traceback' not in err
+
+    def broken_import(name: str) -> None:
+        raise ImportError('initialization failed')
+    monkeypatch.setattr(importlib, 'import_module', broken_import)
+    with pytest.raises(ImportError):
+        knee_main(['launch'])
