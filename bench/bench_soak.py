@@ -166,12 +166,10 @@ STEAL = 'steal'
 
 def machine_steal_s() -> float:
     """The machine's steal time so far, s (``/proc/stat``: the time its virtual CPUs were ready
-    while the hypervisor ran something else; NaN where not reported)."""
-    try:
-        fields = Path('/proc/stat').read_text().split('\n', 1)[0].split()
-        return int(fields[8]) / os.sysconf('SC_CLK_TCK')
-    except (OSError, IndexError, ValueError):
-        return math.nan
+    while the hypervisor ran something else; NaN where not reported): the sum over the virtual
+    CPUs of :meth:`StealSampler.read`."""
+    ticks = StealSampler.read()
+    return sum(ticks.values()) / os.sysconf('SC_CLK_TCK') if ticks else math.nan
 
 
 class StealSampler:

@@ -127,16 +127,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             # command still stops (a CI run once went on to a complete run after a SIGTERM)
             raise Interrupted
         return int(module.run(args) or 0)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as exc:
+        # a stop that landed inside an extension module's initialisation comes out as
+        # ImportError('initialization failed') (scipy's HiGHS bindings, in a CI run); an
+        # ImportError without a stop is a real one
+        if isinstance(exc, ImportError) and stop.signum is None:
+            raise
         print(f'knee {name}: interrupted', file=sys.stderr)
         return 128 + (stop.signum or signal.SIGINT)
-    except ImportError:
-        if stop.signum is None:
-            raise
-        # the stop landed inside an extension module's initialisation, which turns any exception
-        # into ImportError('initialization failed') (scipy's HiGHS bindings, in a CI run)
-        print(f'knee {name}: interrupted', file=sys.stderr)
-        return 128 + stop.signum
     except (ValueError, OSError, KeyError) as exc:
         if debug:
             raise

@@ -421,7 +421,6 @@ def make_node_class() -> type:
             self.pub_status.publish(diag)
 
         def _step_and_publish(self, periods: int) -> None:
-            out = None
             for _ in range(periods):
                 try:
                     out = self.plant.advance()
@@ -445,8 +444,6 @@ def make_node_class() -> type:
             if not self.context.ok():
                 return                          # shutting down (SIGINT): nothing to publish to
             now = self.get_clock().now().nanoseconds
-            if now <= 0:
-                return                          # use_sim_time, no /clock yet
             if self._t0_ns is None or now < self._plant_stamp_ns() - self._period_ns:
                 self._t0_ns, self._periods = self._start_ns(now), 0   # start (or the clock went back)
                 if self._t0_ns == now:
