@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from knee_bringup.fitting.design import (DEFAULT_MOTORS_YAML, EXAMPLE_DESIGNS_YAML, MOTOR_SET_FIELDS,
-                                         DesignError, default_values, load_design_space,
+                                         EXTRA_FIELDS, DesignError, default_values, load_design_space,
                                          load_motor_catalogue)
 from knee_bringup.fitting.study import sample_designs, unit_sample
 from knee_model.orthosis import OrthosisParams
@@ -111,6 +111,31 @@ def test_motor_choice_sets_the_drive_and_is_not_a_free_field(tmp_path):
         space.design({'hinge_offset_anterior_m': 0.5})
     with pytest.raises(DesignError, match="motor 'compact_40w' is not among"):
         space.design({'hinge_offset_anterior_m': 0.0}, 'compact_40w')
+
+
+def test_the_drive_speed_loop_is_tuned_for_each_motor_and_belt(tmp_path):
+    """A servo drive is tuned for its load: a design's speed-loop gain is
+    speed_loop_bandwidth_rad_s times the drive's own inertia (rotor + screw / belt^2), so a
+    heavier rotor gets a proportionally stiffer loop.  The default bandwidth is that of
+    knee_model/config/orthosis.yaml's drive, whose gain the default design keeps exactly; the
+    gain itself is not a design field."""
+    base = OrthosisParams()
+    assert EXTRA_FIELDS['speed_loop_bandwidth_rad_s'] == pytest.approx(267.02, abs=0.01)
+    space = load_design_space(_write(tmp_path, {**BASE, 'motors': ['flat_70w', 'osl_class'],
+                                                'free': {'belt_ratio': [1.0, 3.0]}}))
+    default = space.design({'belt_ratio': 2.0}, 'flat_70w').orthosis_params()
+    assert default.speed_loop_gain_nm_s_rad == pytest.approx(base.speed_loop_gain_nm_s_rad, rel=1e-15)
+    cat = load_motor_catalogue(DEFAULT_MOTORS_YAML)
+    for motor, belt in (('osl_class', 1.0), ('osl_class', 3.0), ('flat_70w', 1.0)):
+        op = space.design({'belt_ratio': belt}, motor).orthosis_params()
+        inertia = cat[motor].rotor_inertia_kg_m2 + base.screw_inertia_kg_m2 / belt ** 2
+        assert op.speed_loop_gain_nm_s_rad == pytest.approx(
+            EXTRA_FIELDS['speed_loop_bandwidth_rad_s'] * inertia, rel=1e-12), (motor, belt)
+        assert op.speed_loop_bandwidth_rad_s == pytest.approx(267.02, abs=0.01)
+    osl = space.design({'belt_ratio': 1.0}, 'osl_class').orthosis_params()
+    assert osl.speed_loop_gain_nm_s_rad / base.speed_loop_gain_nm_s_rad == pytest.approx(6.54, abs=0.01)
+    with pytest.raises(DesignError, match="field 'speed_loop_gain_nm_s_rad' is set by the motor"):
+        load_design_space(_write(tmp_path, {**BASE, 'fixed': {'speed_loop_gain_nm_s_rad': 0.01}}))
 
 
 def test_samples_fill_the_bounds_reproducibly(tmp_path):

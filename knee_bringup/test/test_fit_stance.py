@@ -216,12 +216,42 @@ def test_what_stance_asks_of_the_drive_against_what_the_motors_give(contexts) ->
     m = evaluate_design(d, contexts[True])['metrics']
     assert m['drive_demand_w'] == pytest.approx(expect, rel=1e-9)
     # leg in the air, a design within both limits that follows the set-point: its peak motor
-    # speed is at least the asked one (the position loop overshoots it by about 13 %), so its
-    # demand ratio is at most its RMS torque ratio times its peak speed ratio, below 1
+    # speed is within 15 % of the asked one (10 % below it, measured), so its demand ratio is
+    # its RMS torque ratio times its peak speed ratio within that, and below 1
     d = Design('osl-air', {**default_values(), 'screw_lead_m': 0.012, 'belt_ratio': 1.0},
                catalogue['osl_class'])
     r = evaluate_design(d, contexts[False])
     m = r['metrics']
     assert r['feasible'] and m['motor_speed_peak_ratio'] < 1.0 and m['motor_torque_rms_ratio'] < 1.0
     product = m['motor_torque_rms_ratio'] * m['motor_speed_peak_ratio']
-    assert 0.7 * product < m['drive_demand_ratio'] <= product < 1.0
+    assert 0.85 <= product / m['drive_demand_ratio'] <= 1.15 and m['drive_demand_ratio'] < 1.0
+
+
+def test_a_drive_tuned_for_its_motor_carries_the_stance_load_under_the_mpc(contexts, subject) -> None:
+    """The drive's speed loop is a P loop: the screw force it holds against a load is
+    K_pos K_v G^2 (times the screw's efficiency) per metre of position error.  With the default
+    drive's gain (5e-3 N*m*s/rad, tuned for the flat_70w rotor and a 2:1 belt, G = 2513 rad/m)
+    an osl_class design with a 10 mm lead and no belt reduction (G = 628 rad/m, six times the
+    rotor inertia) holds 16 times less stiffly: in loading response the knee sags about 10 deg
+    and overshoots 20 deg even with the project MPC, which commands the screw to its stroke end.
+    With the loop tuned to the same bandwidth for its own inertia (the study's
+    speed_loop_bandwidth_rad_s) the MPC tracks the stance cycle within 2.5 deg RMSE (measured
+    1.5 deg; untuned 6.4 deg)."""
+    from knee_bringup.fitting.evaluate import simulate_cycle_mpc
+    d = Design('osl', {**default_values(), 'screw_lead_m': 0.010, 'belt_ratio': 1.0},
+               load_motor_catalogue()['osl_class'])
+    tuned = d.orthosis_params()
+    untuned = tuned.replace(speed_loop_gain_nm_s_rad=_design().orthosis_params().speed_loop_gain_nm_s_rad)
+    assert tuned.speed_loop_gain_nm_s_rad == pytest.approx(6.54 * untuned.speed_loop_gain_nm_s_rad, rel=1e-3)
+    case = contexts[True].cases[0]
+    _, knee, _ = subject_knee(subject, case.side, case.stance)
+    sl = case.cycle_slices()[0]
+    rmse = {}
+    for name, op in (('tuned', tuned), ('untuned', untuned)):
+        seg = simulate_cycle_mpc(OrthosisDynamics(None, op, knee=knee), case, sl,
+                                 d.value('rom_min_rad'), d.value('rom_max_rad'))
+        assert seg is not None
+        rmse[name] = math.degrees(math.sqrt(np.mean(seg['knee_error_rad'] ** 2)))
+        assert np.max(np.abs(seg['screw_force_n'])) > 500.0, name     # the drive carries stance
+    assert rmse['tuned'] <= 2.5, rmse
+    assert rmse['untuned'] >= 4.0, rmse

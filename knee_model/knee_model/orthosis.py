@@ -150,6 +150,18 @@ class OrthosisParams:
         return self.belt_ratio * 2.0 * math.pi / self.screw_lead_m
 
     @property
+    def drive_inertia_kg_m2(self) -> float:
+        """The drive's own inertia at the motor shaft: rotor plus the screw through the belt,
+        J_m + J_screw / belt_ratio^2 (kg*m^2)."""
+        return self.motor_rotor_inertia_kg_m2 + self.screw_inertia_kg_m2 / self.belt_ratio ** 2
+
+    @property
+    def speed_loop_bandwidth_rad_s(self) -> float:
+        """The speed loop's bandwidth against the drive's own inertia, K_v / J (rad/s): a drive
+        tuned for another motor or belt keeps it (``knee_bringup.fitting.design``)."""
+        return self.speed_loop_gain_nm_s_rad / self.drive_inertia_kg_m2
+
+    @property
     def total_mass_kg(self) -> float:
         """Sum of all part masses (kg)."""
         return sum(self.mass_budget_kg().values())
@@ -659,8 +671,7 @@ class OrthosisDrive:
     def reflected_inertia_kg_m2(self, transmission_ratio_m_rad: float | np.ndarray) -> float | np.ndarray:
         """Rotor and screw inertia seen at the hinge: (J_m + J_screw / belt^2) (G ds/dtheta)^2."""
         p = self.params
-        j = p.motor_rotor_inertia_kg_m2 + p.screw_inertia_kg_m2 / p.belt_ratio ** 2
-        return j * (self.gain_rad_m * np.asarray(transmission_ratio_m_rad)) ** 2
+        return p.drive_inertia_kg_m2 * (self.gain_rad_m * np.asarray(transmission_ratio_m_rad)) ** 2
 
     def hinge_torque_from_motor_torque(self, linkage: OrthosisLinkage, theta_rad: float,
                                        motor_torque_nm: float, driving: bool = True) -> float:
@@ -877,7 +888,7 @@ class OrthosisDynamics:
         m_o, f_o, t_o, v_o = lagrange_terms(bodies, zo, zod, w, hip, self.gravity_m_s2)
         # rotor + screw spin (axes in the sagittal plane: the femur's rotation adds no spin):
         # T_r = 1/2 J (G s'(theta) theta_dot)^2  ->  M_r = J G^2 s'^2,  Q_r = -J G^2 s' s'' theta_dot^2
-        j_rot = p.motor_rotor_inertia_kg_m2 + p.screw_inertia_kg_m2 / p.belt_ratio ** 2
+        j_rot = p.drive_inertia_kg_m2
         motor_speed = drv.gain_rad_m * ds * thd
         dds = ca.jacobian(ds, th)
         m_o = m_o + ca.diag(ca.vertcat(j_rot * (drv.gain_rad_m * ds) ** 2, 0.0))
@@ -1181,7 +1192,8 @@ PARAMETRIC_FIELDS = ('hinge_offset_anterior_m', 'hinge_offset_proximal_m', 'shan
                      'thigh_strap_proximal_m', 'screw_lead_m', 'belt_ratio', 'motor_peak_torque_nm',
                      'motor_continuous_torque_nm', 'motor_stall_torque_nm',
                      'motor_no_load_speed_rad_s', 'motor_torque_constant_nm_a',
-                     'motor_max_speed_rad_s', 'motor_rotor_inertia_kg_m2', 'drive_unit_mass_kg')
+                     'motor_max_speed_rad_s', 'motor_rotor_inertia_kg_m2', 'drive_unit_mass_kg',
+                     'speed_loop_gain_nm_s_rad')
 
 
 class ParametricOrthosis:

@@ -4,7 +4,8 @@ what its own :class:`OrthosisDynamics` gives.
 A design study (knee_bringup.fitting) changes the hinge's and the cuffs' places, the
 transmission and the motor; the template takes those fields as inputs instead of constants.  On
 casadi's virtual machine the numbers are the same to the bit (the expressions are the same,
-their constants entering as inputs); compiled to C (-O2, no fast math) they are the same to a
+their constants entering as inputs; the static equilibrium's Newton solve within a rounding,
+where the own model folds its constants); compiled to C (-O2, no fast math) they are the same to a
 few units of the last place.  Checked with every field of :data:`PARAMETRIC_FIELDS` away from
 its default at once, on the four-bar knee with the ground loads' input rows set, through f, the
 outputs, the static equilibrium and a 1 s trajectory with the drive moving the knee.
@@ -29,7 +30,8 @@ DESIGN = dict(hinge_offset_anterior_m=0.012, hinge_offset_proximal_m=-0.010,
               belt_ratio=1.5, motor_peak_torque_nm=3.0, motor_continuous_torque_nm=0.6,
               motor_stall_torque_nm=6.0, motor_no_load_speed_rad_s=300.0,
               motor_torque_constant_nm_a=0.14, motor_max_speed_rad_s=253.0,
-              motor_rotor_inertia_kg_m2=1.2e-4, drive_unit_mass_kg=0.9)
+              motor_rotor_inertia_kg_m2=1.2e-4, drive_unit_mass_kg=0.9,
+              speed_loop_gain_nm_s_rad=0.032)
 
 
 @pytest.fixture(scope='module')
@@ -70,8 +72,10 @@ def test_a_design_on_the_template_is_its_own_model_to_the_bit(template, knee) ->
         u = float(own.linkage.screw_length(q + 0.05))
         np.testing.assert_array_equal(np.asarray(designed.f(x, u, w)), np.asarray(own.f(x, u, w)))
         assert designed.outputs(x, u, w) == own.outputs(x, u, w)
-        np.testing.assert_array_equal(designed.initial_state(q, w, rate_rad_s=0.5),
-                                      own.initial_state(q, w, rate_rad_s=0.5))
+        # the static equilibrium's Newton solve: within a rounding (the own model's constant
+        # speed-loop gain enters its residual folded with the other constants)
+        np.testing.assert_allclose(designed.initial_state(q, w, rate_rad_s=0.5),
+                                   own.initial_state(q, w, rate_rad_s=0.5), rtol=0.0, atol=1e-15)
     # a second design on the same template: its own numbers, not the first's
     own2, designed2 = _pair(template, knee, screw_lead_m=0.011, motor_rotor_inertia_kg_m2=3e-5)
     x = own2.initial_state(0.4, w)

@@ -66,12 +66,18 @@ EXTRA_FIELDS: dict[str, float] = {
     # drive unit without the motor (the motor's catalogue mass is added)
     # 1.3 kg drive unit of orthosis.yaml minus the 0.35 kg default motor
     'drive_housing_mass_kg': 0.95,
+    # the drive's speed loop, tuned for each design's motor and belt: its gain is this bandwidth
+    # times the drive's own inertia (rotor + screw through the belt), as a servo drive is tuned
+    # for its load; the default is that of knee_model/config/orthosis.yaml's drive (about 267
+    # rad/s), so the default design keeps its gain
+    'speed_loop_bandwidth_rad_s': OrthosisParams().speed_loop_bandwidth_rad_s,
 }
 
-#: OrthosisParams fields that the motor choice sets (not allowed in a design file).
+#: OrthosisParams fields that the motor choice sets (not allowed in a design file); the speed
+#: loop's gain follows from the motor, the belt and ``speed_loop_bandwidth_rad_s``.
 MOTOR_SET_FIELDS = ('motor_peak_torque_nm', 'motor_continuous_torque_nm', 'motor_stall_torque_nm',
                     'motor_no_load_speed_rad_s', 'motor_torque_constant_nm_a', 'motor_max_speed_rad_s',
-                    'motor_rotor_inertia_kg_m2', 'drive_unit_mass_kg')
+                    'motor_rotor_inertia_kg_m2', 'drive_unit_mass_kg', 'speed_loop_gain_nm_s_rad')
 
 ORTHOSIS_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(OrthosisParams))
 DESIGN_FIELDS: tuple[str, ...] = tuple(
@@ -79,7 +85,8 @@ DESIGN_FIELDS: tuple[str, ...] = tuple(
 """Every numeric field a design file may fix or free."""
 
 _POSITIVE_EXTRA = {'thigh_strap_width_m', 'shank_strap_width_m', 'thigh_strap_contact_length_m',
-                   'shank_strap_contact_length_m', 'screw_dynamic_load_rating_n'}
+                   'shank_strap_contact_length_m', 'screw_dynamic_load_rating_n',
+                   'speed_loop_bandwidth_rad_s'}
 
 
 class DesignError(ValueError):
@@ -183,7 +190,10 @@ class Design:
         vals['motor_rotor_inertia_kg_m2'] = self.motor.rotor_inertia_kg_m2
         vals['drive_unit_mass_kg'] = self.values['drive_housing_mass_kg'] + self.motor.mass_kg
         try:
-            return params_from_mapping(vals, source=f'design {self.name!r}')
+            op = params_from_mapping(vals, source=f'design {self.name!r}')
+            # the speed loop tuned for this motor and belt (EXTRA_FIELDS)
+            gain = self.values['speed_loop_bandwidth_rad_s'] * op.drive_inertia_kg_m2
+            return dataclasses.replace(op, speed_loop_gain_nm_s_rad=gain)
         except OrthosisParamsError as exc:
             raise DesignError(str(exc)) from None
 
