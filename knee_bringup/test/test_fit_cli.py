@@ -64,6 +64,10 @@ def test_fit_writes_table_plot_and_report(study):
     assert 'knee model: knee_model passive knee' in report or 'hinge knee' in report
     # full mode carries the ground loads by default, and the report says so
     assert "- loads: the ground loads of walking: the foot's load on the shank" in report
+    # the drives' tuning (the example's default bandwidth, the project drive's) and whose tracking
+    assert ("- Each design's drive has its speed loop tuned for its motor and belt: 267 rad/s "
+            "against the drive's own inertia") in report
+    assert 'the project MPC tracks better (knee fit --controller mpc).' in report
 
 
 def test_fit_refuses_a_foreign_output_directory_and_bad_input(study, tmp_path):

@@ -200,6 +200,18 @@ def drive_demand_lines(ranked: Sequence[dict[str, Any]], space: DesignSpace) -> 
     return lines
 
 
+def drive_tuning_lines(ranked: Sequence[dict[str, Any]]) -> list[str]:
+    """How the designs' drives were tuned: the speed loop's bandwidth against each drive's own
+    inertia (``speed_loop_bandwidth_rad_s``, knee_bringup.fitting.design)."""
+    bws = sorted({float(r['design']['values']['speed_loop_bandwidth_rad_s']) for r in ranked
+                  if 'speed_loop_bandwidth_rad_s' in r.get('design', {}).get('values', {})})
+    if not bws:
+        return []
+    span = f'{bws[0]:.0f} rad/s' if bws[-1] - bws[0] < 0.5 else f'{bws[0]:.0f}-{bws[-1]:.0f} rad/s'
+    return [f"- Each design's drive has its speed loop tuned for its motor and belt: {span} against "
+            'the drive\'s own inertia (rotor + screw through the belt; speed_loop_bandwidth_rad_s).']
+
+
 def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: Sequence[str],
                  ranked: Sequence[dict[str, Any]], pareto_names: Sequence[str], executor: str,
                  evaluated: int, reused: int, knee_model: str, controller: str,
@@ -259,6 +271,9 @@ def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: S
             '- The healthy-mode comparison (ACL/PCL tension, anterior tibial translation) is against a '
             'quadriceps-driven run of the same knee model with a feedforward set-point; where the '
             'knee model used has no ligaments, those columns are empty.',
-            f'- Tracking is that of: {controller}; the project MPC will track better.', '']
+            f'- Tracking is that of: {controller}'
+            + ('.' if controller.startswith('project MPC') else '; the project MPC tracks better '
+               '(knee fit --controller mpc).'),
+            *drive_tuning_lines(ranked), '']
     path.write_text('\n'.join(out), encoding='utf-8')
     return path
