@@ -124,18 +124,26 @@ def test_the_drive_speed_loop_is_tuned_for_each_motor_and_belt(tmp_path):
     space = load_design_space(_write(tmp_path, {**BASE, 'motors': ['flat_70w', 'osl_class'],
                                                 'free': {'belt_ratio': [1.0, 3.0]}}))
     default = space.design({'belt_ratio': 2.0}, 'flat_70w').orthosis_params()
-    assert default.speed_loop_gain_nm_s_rad == pytest.approx(base.speed_loop_gain_nm_s_rad, rel=1e-15)
+    assert default.speed_loop_gain_nm_s_rad == base.speed_loop_gain_nm_s_rad
     cat = load_motor_catalogue(DEFAULT_MOTORS_YAML)
     for motor, belt in (('osl_class', 1.0), ('osl_class', 3.0), ('flat_70w', 1.0)):
         op = space.design({'belt_ratio': belt}, motor).orthosis_params()
         inertia = cat[motor].rotor_inertia_kg_m2 + base.screw_inertia_kg_m2 / belt ** 2
         assert op.speed_loop_gain_nm_s_rad == pytest.approx(
             EXTRA_FIELDS['speed_loop_bandwidth_rad_s'] * inertia, rel=1e-12), (motor, belt)
-        assert op.speed_loop_bandwidth_rad_s == pytest.approx(267.02, abs=0.01)
     osl = space.design({'belt_ratio': 1.0}, 'osl_class').orthosis_params()
     assert osl.speed_loop_gain_nm_s_rad / base.speed_loop_gain_nm_s_rad == pytest.approx(6.54, abs=0.01)
-    with pytest.raises(DesignError, match="field 'speed_loop_gain_nm_s_rad' is set by the motor"):
+    with pytest.raises(DesignError, match="field 'speed_loop_gain_nm_s_rad' is tuned for each "
+                                          "motor and belt; set 'speed_loop_bandwidth_rad_s'"):
         load_design_space(_write(tmp_path, {**BASE, 'fixed': {'speed_loop_gain_nm_s_rad': 0.01}}))
+    # a bandwidth of the user's: the gain follows it; beyond what the plant resolves, refused
+    space = load_design_space(_write(tmp_path, {**BASE, 'motors': ['osl_class'],
+                                                'fixed': {'speed_loop_bandwidth_rad_s': 150.0}}))
+    op = space.design({'hinge_offset_anterior_m': 0.0}).orthosis_params()
+    assert op.speed_loop_gain_nm_s_rad == pytest.approx(150.0 * op.drive_inertia_kg_m2, rel=1e-15)
+    with pytest.raises(DesignError, match=r"d.yaml: .*field 'speed_loop_bandwidth_rad_s' = 5000 "
+                                          r'rad/s above 1000'):
+        load_design_space(_write(tmp_path, {**BASE, 'fixed': {'speed_loop_bandwidth_rad_s': 5000.0}}))
 
 
 def test_samples_fill_the_bounds_reproducibly(tmp_path):

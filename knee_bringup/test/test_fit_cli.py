@@ -1,5 +1,6 @@
 """`knee fit` end to end on the bundled Vicon walk: outputs, ranking, report, refusals."""
 import csv
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -67,6 +68,8 @@ def test_fit_writes_table_plot_and_report(study):
     # the drives' tuning (the example's default bandwidth, the project drive's) and whose tracking
     assert ("- Each design's drive has its speed loop tuned for its motor and belt: 267 rad/s "
             "against the drive's own inertia") in report
+    # the thesis default's gain, as knee_model/config/orthosis.yaml (a 2:1 belt on the flat_70w)
+    assert re.search(r'speed_loop_gain_nm_s_rad .*flat_70w 0\.00[0-9.]*-?[0-9.]*', report), report
     assert 'the project MPC tracks better (knee fit --controller mpc).' in report
 
 

@@ -189,9 +189,10 @@ def test_what_stance_asks_of_the_drive_against_what_the_motors_give(contexts) ->
     """Issue 9 section 2: which limit binds.  drive_demand_w (RMS motor torque x transmission x
     the peak screw speed the gait asks for; its definition and bound: test_fit_metrics.py) is
     that definition on a design's simulated cycles; where a design follows the set-point within
-    both limits its demand is within its motor's capability, at most its RMS torque ratio times
-    its peak speed ratio; with the ground loads the flat_70w designs ask
-    for well over twice what the motor gives, and they overheat or saturate."""
+    both limits its demand is within its motor's capability, its RMS torque ratio times its peak
+    speed ratio within the 15 % its peak speed may differ from the asked one; with the ground
+    loads the flat_70w designs ask for well over twice what the motor gives, and they overheat
+    or saturate."""
     from knee_bringup.fitting.evaluate import _required_range
     catalogue = load_motor_catalogue()
     for lead, belt in ((0.005, 2.0), (0.010, 2.0)):

@@ -1184,7 +1184,8 @@ class OrthosisDynamics:
 
 #: the fields a design study varies (knee_bringup.fitting) that :class:`ParametricOrthosis`
 #: takes as inputs of its functions: the hinge's and the cuffs' places, the transmission, the
-#: motor (catalogue data) and the drive unit's mass (it holds the motor).  Two of them
+#: motor (catalogue data), the drive unit's mass (it holds the motor) and the speed loop's gain
+#: (tuned for the motor and belt).  Two of them
 #: (``thigh_strap_proximal_m``, ``motor_continuous_torque_nm``) reach no function today; they are
 #: inputs so that designs differing in them share one template.  Every other field of a design
 #: must equal the template's (:meth:`ParametricOrthosis.values`).

@@ -5,10 +5,11 @@ Pure core module (no rclpy).  SI units; every field name carries its unit (``scr
 A *design* is one orthosis: every field of :class:`knee_model.orthosis.OrthosisParams` (hinge
 offsets from the condyle centre, strap positions and stiffnesses, screw lead, belt ratio, ...), the
 fields of :data:`EXTRA_FIELDS` that the fitting study adds (strap widths and contact lengths for
-the pressure, range-of-motion limits, the ball screw's dynamic load rating, the drive housing mass)
-and a motor chosen from the catalogue (``config/motors.yaml``).  The motor sets the
-``motor_*`` fields of the orthosis parameters and adds its mass to the drive unit, so those fields
-cannot be set in a design file.
+the pressure, range-of-motion limits, the ball screw's dynamic load rating, the drive housing mass,
+the drive's speed-loop bandwidth) and a motor chosen from the catalogue (``config/motors.yaml``).
+The motor sets the ``motor_*`` fields of the orthosis parameters and adds its mass to the drive
+unit, and the speed loop's gain is tuned for the motor and belt (the bandwidth times the drive's
+own inertia), so those fields cannot be set in a design file.
 
 A *design space* (a YAML design file, see ``config/designs_example.yaml`` and docs/fitting.md)
 declares fixed values, free parameters with bounds ``[lower, upper]``, the motors to choose from,
@@ -72,6 +73,9 @@ EXTRA_FIELDS: dict[str, float] = {
     # rad/s), so the default design keeps its gain
     'speed_loop_bandwidth_rad_s': OrthosisParams().speed_loop_bandwidth_rad_s,
 }
+
+#: the highest speed-loop bandwidth a design may ask for (rad/s): the plant integrates at 1 kHz
+MAX_SPEED_LOOP_BANDWIDTH_RAD_S = 1000.0
 
 #: OrthosisParams fields that the motor choice sets (not allowed in a design file); the speed
 #: loop's gain follows from the motor, the belt and ``speed_loop_bandwidth_rad_s``.
@@ -189,13 +193,19 @@ class Design:
         vals['motor_max_speed_rad_s'] = self.motor.max_speed_rad_s
         vals['motor_rotor_inertia_kg_m2'] = self.motor.rotor_inertia_kg_m2
         vals['drive_unit_mass_kg'] = self.values['drive_housing_mass_kg'] + self.motor.mass_kg
+        source = f'design {self.name!r}'
         try:
-            op = params_from_mapping(vals, source=f'design {self.name!r}')
-            # the speed loop tuned for this motor and belt (EXTRA_FIELDS)
-            gain = self.values['speed_loop_bandwidth_rad_s'] * op.drive_inertia_kg_m2
-            return dataclasses.replace(op, speed_loop_gain_nm_s_rad=gain)
+            op = params_from_mapping(vals, source=source)
         except OrthosisParamsError as exc:
             raise DesignError(str(exc)) from None
+        # the speed loop tuned for this motor and belt (EXTRA_FIELDS)
+        bandwidth = self.values['speed_loop_bandwidth_rad_s']
+        vals['speed_loop_gain_nm_s_rad'] = bandwidth * op.drive_inertia_kg_m2
+        try:
+            return params_from_mapping(vals, source=source)
+        except OrthosisParamsError as exc:
+            raise DesignError(f'{exc} (speed_loop_bandwidth_rad_s {bandwidth:g} rad/s x the '
+                              f'drive\'s inertia {op.drive_inertia_kg_m2:.3g} kg*m^2)') from None
 
     def value(self, name: str) -> float:
         return float(self.values[name])
@@ -224,6 +234,10 @@ def check_values(values: Mapping[str, float], source: str) -> None:
     for n in _POSITIVE_EXTRA:
         if values[n] <= 0.0:
             raise DesignError(f'{source}: field {n!r} must be > 0, got {values[n]!r}')
+    if values['speed_loop_bandwidth_rad_s'] > MAX_SPEED_LOOP_BANDWIDTH_RAD_S:
+        raise DesignError(f"{source}: field 'speed_loop_bandwidth_rad_s' = "
+                          f"{values['speed_loop_bandwidth_rad_s']:g} rad/s above "
+                          f'{MAX_SPEED_LOOP_BANDWIDTH_RAD_S:g} (the plant integrates at 1 kHz)')
     if values['drive_housing_mass_kg'] < 0.0:
         raise DesignError(f"{source}: field 'drive_housing_mass_kg' must be >= 0")
     if not values['rom_min_rad'] < values['rom_max_rad']:
@@ -479,6 +493,9 @@ def load_design_space(path: str | Path, catalogue: Mapping[str, Motor] | None = 
 
 
 def _check_field_name(name: Any, source: str) -> None:
+    if name == 'speed_loop_gain_nm_s_rad':
+        raise DesignError(f'{source}: field {name!r} is tuned for each motor and belt; set '
+                          "'speed_loop_bandwidth_rad_s' instead")
     if name in MOTOR_SET_FIELDS:
         raise DesignError(f'{source}: field {name!r} is set by the motor choice (field motors / '
                           'candidate motor), not directly')

@@ -15,7 +15,7 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from knee_bringup.fitting.design import DesignSpace  # noqa: E402
+from knee_bringup.fitting.design import Design, DesignError, DesignSpace  # noqa: E402
 from knee_bringup.fitting.metrics import (CAPILLARY_CLOSING_PRESSURE_PA, DISCOMFORT_PRESSURE_PA,  # noqa: E402
                                           METRICS, PAIN_PRESSURE_PA, drive_capability_w)
 from knee_bringup.fitting.study import PARETO_AXES, metric_value, status  # noqa: E402
@@ -200,16 +200,31 @@ def drive_demand_lines(ranked: Sequence[dict[str, Any]], space: DesignSpace) -> 
     return lines
 
 
-def drive_tuning_lines(ranked: Sequence[dict[str, Any]]) -> list[str]:
+def drive_tuning_lines(ranked: Sequence[dict[str, Any]], space: DesignSpace) -> list[str]:
     """How the designs' drives were tuned: the speed loop's bandwidth against each drive's own
-    inertia (``speed_loop_bandwidth_rad_s``, knee_bringup.fitting.design)."""
-    bws = sorted({float(r['design']['values']['speed_loop_bandwidth_rad_s']) for r in ranked
-                  if 'speed_loop_bandwidth_rad_s' in r.get('design', {}).get('values', {})})
+    inertia (``speed_loop_bandwidth_rad_s``, knee_bringup.fitting.design) and the gains it gave
+    per motor (what ``knee simulate`` needs to run a design again)."""
+    bws: set[float] = set()
+    gains: dict[str, list[float]] = {}
+    for r in ranked:
+        d = r.get('design', {})
+        if 'speed_loop_bandwidth_rad_s' not in d.get('values', {}):
+            continue
+        bws.add(float(d['values']['speed_loop_bandwidth_rad_s']))
+        try:
+            op = Design(d.get('name', ''), d['values'], space.motor(d['motor'])).orthosis_params()
+        except (DesignError, KeyError):
+            continue
+        gains.setdefault(d['motor'], []).append(op.speed_loop_gain_nm_s_rad)
     if not bws:
         return []
-    span = f'{bws[0]:.0f} rad/s' if bws[-1] - bws[0] < 0.5 else f'{bws[0]:.0f}-{bws[-1]:.0f} rad/s'
+    lo, hi = min(bws), max(bws)
+    span = f'{lo:.0f} rad/s' if hi - lo < 0.5 else f'{lo:.0f}-{hi:.0f} rad/s'
+    per_motor = '; '.join(f'{m} {min(g):.3g}' + ('' if max(g) - min(g) < 1e-3 * max(g) else f'-{max(g):.3g}')
+                          for m, g in sorted(gains.items()))
     return [f"- Each design's drive has its speed loop tuned for its motor and belt: {span} against "
-            'the drive\'s own inertia (rotor + screw through the belt; speed_loop_bandwidth_rad_s).']
+            "the drive's own inertia (rotor + screw through the belt; speed_loop_bandwidth_rad_s)"
+            + (f', speed_loop_gain_nm_s_rad {per_motor} N*m*s/rad.' if per_motor else '.')]
 
 
 def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: Sequence[str],
@@ -274,6 +289,6 @@ def write_report(path: Path, *, space: DesignSpace, subject_name: str, inputs: S
             f'- Tracking is that of: {controller}'
             + ('.' if controller.startswith('project MPC') else '; the project MPC tracks better '
                '(knee fit --controller mpc).'),
-            *drive_tuning_lines(ranked), '']
+            *drive_tuning_lines(ranked, space), '']
     path.write_text('\n'.join(out), encoding='utf-8')
     return path
