@@ -52,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='full mode: without the ground loads (the leg swinging in the air); by '
                              "default the plant carries the foot's load from the recording's force "
                              'plates and the hip\'s motion, as knee simulate --stance')
+    parser.add_argument('--quadriceps-strength', type=float, default=0.0, metavar='S',
+                        help="full mode: the patient's quadriceps strength, a fraction of the "
+                             'healthy force limit (default 0: the passive knee, orthosis mode); '
+                             "above 0 assist mode: the patient's own muscles follow the "
+                             'recorded movement within that strength and the orthosis supplies '
+                             'the rest')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress display (default: one bar of designs done / total and '
                              'time left; a plain line every 10 s when stderr is not a terminal)')
@@ -64,9 +70,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f'--samples must be >= 0, got {args.samples}')
     subject = load_subject(args.subject)
     space = load_design_space(args.designs)
+    if not 0.0 <= args.quadriceps_strength <= 1.0:
+        raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
+                         f'force), got {args.quadriceps_strength:g}')
+    assist = args.mode == 'full' and args.quadriceps_strength > 0.0
     cases = load_gait_cases(args.input, subject, sides=args.side, max_cycles=args.max_cycles,
-                            stance=args.mode == 'full' and not args.no_stance)
-    ctx = make_context(subject, cases, args.mode, args.controller)
+                            stance=args.mode == 'full' and not args.no_stance, intent=assist)
+    ctx = make_context(subject, cases, args.mode, args.controller,
+                       quadriceps_strength=args.quadriceps_strength if assist else 0.0)
     outcome = run_study(space, ctx, args.out, workers=args.workers, scheduler=args.scheduler,
                         samples=args.samples, max_evaluations=args.max_evaluations,
                         progress=not args.no_progress,

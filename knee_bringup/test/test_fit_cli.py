@@ -102,6 +102,13 @@ def test_fit_refuses_a_foreign_output_directory_and_bad_input(study, tmp_path):
     r4 = subprocess.run(args, capture_output=True, text=True, timeout=120)
     assert r4.returncode == 2 and len(r4.stderr.strip().splitlines()) == 1, r4.stderr
     assert str(walk) in r4.stderr and '--no-stance' in r4.stderr
+    # a quadriceps strength outside 0..1: one line naming the option
+    args = [str(a) for a in cmd] + ['--quadriceps-strength', '1.5']
+    args[args.index('--out') + 1] = str(tmp_path / 'new3')
+    r5 = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert r5.returncode == 2 and len(r5.stderr.strip().splitlines()) == 1, r5.stderr
+    assert '--quadriceps-strength must be within 0..1' in r5.stderr
+    assert not (tmp_path / 'new3').exists()
 
 
 def test_mpc_controller_evaluation_respects_the_drive_limits():
@@ -125,6 +132,15 @@ def test_mpc_controller_evaluation_respects_the_drive_limits():
     assert m['cycles'] == 1.0 and m['knee_rmse_deg'] >= 0.0
     assert m['motor_speed_peak_ratio'] <= 1.02
     assert m['motor_torque_peak_ratio'] <= 1.0 + 1e-9
+    # assist mode (the patient's quadriceps at 0.1): the MPC and the plant in assist mode, the
+    # same limits kept
+    assist_cases = load_gait_cases([DATA / 'PiG_Motion3_FF.c3d'], subj, sides=['left'], max_cycles=1,
+                                   intent=True)
+    ra = evaluate_design(d, make_context(subj, assist_cases, 'full', 'mpc', quadriceps_strength=0.1))
+    assert 'assist mode: quadriceps at 0.1' in ra['knee_model']
+    assert ra['metrics']['motor_speed_peak_ratio'] <= 1.02
+    assert ra['metrics']['motor_torque_peak_ratio'] <= 1.0 + 1e-9
+    assert ra['metrics']['knee_rmse_deg'] != m['knee_rmse_deg']
     ff = make_context(subj, cases, 'full', 'feedforward')
     v = code_version('mpc')
     assert evaluation_key(d, ctx, v) != evaluation_key(d, ff, v)

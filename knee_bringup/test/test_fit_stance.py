@@ -256,3 +256,48 @@ def test_a_drive_tuned_for_its_motor_carries_the_stance_load_under_the_mpc(conte
         assert np.max(np.abs(seg['screw_force_n'])) > 500.0, name     # the drive carries stance
     assert rmse['tuned'] <= 2.5, rmse
     assert rmse['untuned'] >= 4.0, rmse
+
+
+@pytest.fixture(scope='module')
+def assisted(subject):
+    """The left cycles with the patient's intended angle (assist mode), and their contexts at
+    quadriceps strengths 0 (the passive knee) and 0.05-0.6 of the healthy force limit."""
+    cases = load_gait_cases([WALK], subject, sides=['left'], intent=True)
+    return {s: make_context(subject, cases, 'full', quadriceps_strength=s)
+            for s in (0.0, 0.05, 0.1, 0.3, 0.6)}
+
+
+def test_a_weak_patient_and_the_orthosis_carry_stance_together(assisted) -> None:
+    """Issue 9 section 2: knee fit --quadriceps-strength.  An osl_class design (10 mm lead, 1:1
+    belt) on the passive knee overheats under the ground loads (RMS torque 1.27 times the
+    continuous rating, 9 deg RMSE: the drive alone carries the knee moment); with the patient's
+    own quadriceps at 0.1 of its healthy force (about 550 N, under walking's 0.8-0.9 kN peak)
+    the muscles and the orthosis carry it together within the motor's rating and the study's
+    4 deg (measured 0.59 and 2.3 deg).  The weaker the muscle, the more the drive works; from
+    about 0.15 up the quadriceps never reaches its limit in this walk, so 0.3 and 0.6 give the
+    same run."""
+    from knee_bringup.fitting.executor import evaluation_key
+    d = Design('osl', {**default_values(), 'screw_lead_m': 0.010, 'belt_ratio': 1.0},
+               load_motor_catalogue()['osl_class'])
+    res = {s: evaluate_design(d, ctx) for s, ctx in assisted.items()}
+    m = {s: r['metrics'] for s, r in res.items()}
+    assert m[0.0]['motor_torque_rms_ratio'] > 1.1 and m[0.0]['knee_rmse_deg'] > 6.0, m[0.0]
+    assert res[0.1]['feasible'], res[0.1]['reason']
+    assert m[0.1]['motor_torque_rms_ratio'] < 0.75 and m[0.1]['knee_rmse_deg'] <= 3.0, m[0.1]
+    assert m[0.05]['motor_torque_rms_ratio'] > m[0.1]['motor_torque_rms_ratio'] >= m[0.3]['motor_torque_rms_ratio']
+    assert m[0.3]['motor_torque_rms_ratio'] == pytest.approx(m[0.6]['motor_torque_rms_ratio'], rel=1e-9)
+    assert res[0.1]['knee_model'].startswith("knee_model knee with the patient's own muscles "
+                                             '(assist mode: quadriceps at 0.1 of its healthy')
+    assert 'passive knee' in res[0.0]['knee_model']
+    # results of another strength are never taken from the store for this one
+    assert len({evaluation_key(d, ctx, 'v') for ctx in assisted.values()}) == len(assisted)
+
+
+def test_assist_mode_needs_the_intended_angle_and_a_strength_within_0_to_1(contexts, assisted) -> None:
+    """A context with a quadriceps strength whose cases lack the patient's intended angle (loaded
+    without intent=True) is refused naming the case, as is a strength outside 0..1."""
+    with pytest.raises(ValueError, match=r"PiG_Motion3_FF.c3d:left: assist mode needs the "
+                                         r"patient's intended angle"):
+        make_context(contexts[True].subject, contexts[True].cases, 'full', quadriceps_strength=0.3)
+    with pytest.raises(ValueError, match='--quadriceps-strength must be within 0..1'):
+        make_context(contexts[True].subject, assisted[0.0].cases, 'full', quadriceps_strength=1.5)

@@ -51,7 +51,7 @@ from knee_bringup.fitting.subject import Subject
 from knee_mocap.angles import compute_knee_angles
 from knee_mocap.events import detect_events, full_cycles
 from knee_mocap.recording import load_recording
-from knee_model.dynamics import KneeDynamics, without_foot
+from knee_model.dynamics import AssistedKnee, KneeDynamics, without_foot
 from knee_model.linkage import KneeLinkage
 from knee_model.orthosis import (HingeKnee, KneeTerms, OrthosisDynamics, OrthosisEquilibriumError,
                                  OrthosisGeometryError, OrthosisLinkage, OrthosisParams,
@@ -124,7 +124,7 @@ def file_digest(path: str | Path) -> str:
 
 def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
                     sides: Sequence[str] | None = None, max_cycles: int | None = None,
-                    stance: bool = True) -> list[GaitCase]:
+                    stance: bool = True, intent: bool = False) -> list[GaitCase]:
     """Read gait recordings, knee angles (the marker set's method: Plug-in Gait with the subject's
     measurements, or the subject file's static trial for cluster sets) and full
     cycles (events stored in the file, else detected).
@@ -133,7 +133,9 @@ def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
     (``knee_mocap.kinetics.compute_kinetics`` with the subject's measurements: the foot's load on
     the shank, and the hip's motion), as ``knee simulate --stance``; a recording without force
     plates is then an error naming the file.  ``stance=False``: the femur's turning alone (the
-    leg swinging in the air).  Cycles with missing frames, or (stance) a frame whose foot load is
+    leg swinging in the air).  ``intent``: the references also carry the patient's intended knee
+    angle, the recorded one (assist mode: :func:`subject_knee` with a quadriceps strength).
+    Cycles with missing frames, or (stance) a frame whose foot load is
     not known (a foot off the plates), are dropped; a side without a full cycle is skipped; no
     full cycle at all is an error naming the file."""
     from knee_orthosis_ctrl.reference import RecordedReference, RomLimits
@@ -164,7 +166,7 @@ def load_gait_cases(paths: Sequence[str | Path], subject: Subject,
                 continue
             # the whole range of motion: each design clips the reference to its own
             ref = RecordedReference.from_knee_angles(ang, side, RomLimits(-math.pi, math.pi),
-                                                     kinetics, stance=stance)
+                                                     kinetics, stance=stance, intent=intent)
             known = np.ones(len(ang.time_s), bool) if ref.load_measured is None else ref.load_measured
             cyc = []
             side_notes: list[str] = []
@@ -231,12 +233,21 @@ def case_knee_params(subject: Subject, side: str, stance: bool) -> KneeParams:
 
 
 @functools.lru_cache(maxsize=8)
-def subject_knee(subject: Subject, side: str, stance: bool = False
-                 ) -> tuple[KneeLinkage, KneeTerms, str]:
-    """The subject's knee linkage and passive knee for one side (``stance``: without its foot,
+def subject_knee(subject: Subject, side: str, stance: bool = False,
+                 quadriceps_strength: float = 0.0) -> tuple[KneeLinkage, KneeTerms, str]:
+    """The subject's knee linkage and knee for one side (``stance``: without its foot,
     :func:`case_knee_params`), built once per process (they do not depend on the orthosis
-    design)."""
+    design).  The knee is passive, or with ``quadriceps_strength`` > 0 the patient's own
+    (``knee_model.dynamics.AssistedKnee``, assist mode): the quadriceps at that fraction of its
+    healthy force limit and the hamstrings as in healthy mode follow the intended (recorded)
+    movement as far as their force allows, and the orthosis supplies the rest."""
     kp = case_knee_params(subject, side, stance)
+    if quadriceps_strength > 0.0:
+        strong = dataclasses.replace(kp, quadriceps_strength=float(quadriceps_strength))
+        return (KneeLinkage(kp), AssistedKnee(strong),
+                f"knee_model knee with the patient's own muscles (assist mode: quadriceps at "
+                f'{quadriceps_strength:g} of its healthy {kp.quadriceps_max_force_n:.0f} N; linkage, '
+                'ligaments)')
     terms, label = knee_terms(kp)
     return KneeLinkage(kp), terms, label
 
@@ -313,6 +324,10 @@ class EvalContext:
     controller: str = 'feedforward'
     healthy: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
     """Healthy-mode peaks per case name (see :func:`make_context`), hashable."""
+    quadriceps_strength: float = 0.0
+    """The patient's quadriceps strength, a fraction of the healthy force limit: 0 the passive
+    knee (orthosis mode), above 0 assist mode (:func:`subject_knee`; the cases then carry the
+    intended angle, ``load_gait_cases(intent=True)``)."""
 
     def healthy_peaks(self) -> dict[str, float] | None:
         """Largest healthy-mode peak of each quantity over the cases, or None without a run."""
@@ -329,6 +344,20 @@ class EvalContext:
             raise ValueError(f"evaluation mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"--controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if not 0.0 <= self.quadriceps_strength <= 1.0:
+            raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
+                             f'force), got {self.quadriceps_strength!r}')
+        if self.quadriceps_strength > 0.0 and self.mode == 'full':
+            lacking = [c.name for c in self.cases if not c.reference.carries_intent]
+            if lacking:
+                raise ValueError(f"{lacking[0]}: assist mode needs the patient's intended angle "
+                                 '(load_gait_cases(intent=True))')
+
+    @property
+    def plant_mode(self) -> str:
+        """The model's mode of the orthosis simulations: ``assist`` with the patient's own
+        muscles, ``orthosis`` for the passive knee."""
+        return 'assist' if self.quadriceps_strength > 0.0 else 'orthosis'
 
 
 def healthy_run(subject: Subject, case: GaitCase) -> dict[str, float]:
@@ -359,14 +388,16 @@ def healthy_run(subject: Subject, case: GaitCase) -> dict[str, float]:
 
 
 def make_context(subject: Subject, cases: Sequence[GaitCase], mode: str = 'full',
-                 controller: str = 'feedforward') -> EvalContext:
+                 controller: str = 'feedforward', quadriceps_strength: float = 0.0) -> EvalContext:
     """The evaluation context; in 'full' mode with the healthy-mode reference run of every case
-    (computed once here for the subject and recordings, not once per design)."""
-    healthy: tuple = ()
-    if mode == 'full':
-        healthy = tuple((c.name, tuple(sorted(healthy_run(subject, c).items()))) for c in cases)
-    return EvalContext(subject=subject, cases=tuple(cases), mode=mode, controller=controller,
-                       healthy=healthy)
+    (computed once here for the subject and recordings, not once per design).
+    ``quadriceps_strength``: see :attr:`EvalContext.quadriceps_strength`."""
+    ctx = EvalContext(subject=subject, cases=tuple(cases), mode=mode, controller=controller,
+                      quadriceps_strength=float(quadriceps_strength))     # checked before the runs
+    if mode != 'full':
+        return ctx
+    healthy = tuple((c.name, tuple(sorted(healthy_run(subject, c).items()))) for c in cases)
+    return dataclasses.replace(ctx, healthy=healthy)
 
 
 def loads_description(ctx: EvalContext) -> str:
@@ -454,7 +485,8 @@ def _evaluate(design: Design, ctx: EvalContext) -> dict[str, Any]:
     dyn_by_side: dict[str, OrthosisDynamics] = {}
     for case in ctx.cases:
         if case.side not in dyn_by_side:
-            _, knee, label = subject_knee(ctx.subject, case.side, case.stance)
+            _, knee, label = subject_knee(ctx.subject, case.side, case.stance,
+                                          ctx.quadriceps_strength)
             try:
                 dyn_by_side[case.side] = (design_model(op, knee, lk) if ctx.controller != 'mpc'
                                           else OrthosisDynamics(None, op, knee=knee))
@@ -465,7 +497,7 @@ def _evaluate(design: Design, ctx: EvalContext) -> dict[str, Any]:
             try:
                 if ctx.controller == 'mpc':
                     seg = simulate_cycle_mpc(dyn, case, sl, design.value('rom_min_rad'),
-                                             design.value('rom_max_rad'))
+                                             design.value('rom_max_rad'), ctx.plant_mode)
                 else:
                     seg = simulate_cycle(dyn, case, sl, need_lo, need_hi)
             except OrthosisEquilibriumError as exc:
@@ -546,14 +578,14 @@ def simulate_cycle(dyn: OrthosisDynamics, case: GaitCase, sl: slice, q_min: floa
 
 
 def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min_rad: float,
-                       rom_max_rad: float) -> dict[str, np.ndarray] | None:
+                       rom_max_rad: float, mode: str = 'orthosis') -> dict[str, np.ndarray] | None:
     """Orthosis-mode closed loop over the frames ``sl`` with the project controller: the
     controller node's core (``knee_orthosis_ctrl.closed_loop.Controller``: recorded-reference
     preview, MPC, supervisor) and the model node's core (``knee_model.plant.Plant``, femur motion
     through its ``ThighInput``) on the one loop engine of ``knee simulate``
     (``knee_orthosis_ctrl.closed_loop.run_closed_loop``), with this design's model and
-    range-of-motion limits; one step per frame, at ``t0 + k dt`` (``FloatClock``).  None if the
-    plant diverged."""
+    range-of-motion limits; one step per frame, at ``t0 + k dt`` (``FloatClock``); ``mode``
+    ``assist`` where ``dyn``'s knee has the patient's own muscles.  None if the plant diverged."""
     from knee_model.plant import Plant
     from knee_orthosis_ctrl.closed_loop import Controller, FloatClock, LoopStep, run_closed_loop
     from knee_orthosis_ctrl.params import load_controller_params
@@ -562,13 +594,13 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
     t = case.time_s[sl]
     rate = float(round(1.0 / float(np.median(np.diff(t))), 6))
     params = load_controller_params(overrides={
-        'mode': 'orthosis', 'side': case.side, 'rate_hz': rate,
+        'mode': mode, 'side': case.side, 'rate_hz': rate,
         'orthosis_rom_min_rad': float(rom_min_rad), 'orthosis_rom_max_rad': float(rom_max_rad)})
     rom = RomLimits(params.rom_min_rad, params.rom_max_rad)
     # the cycle of the recording's reference: the femur's turning and, with stance, the hip's
     # motion and the foot's load, fed to the plant as the model node is fed (knee simulate)
     ref = case.reference.segment(sl.start, sl.stop, rom)
-    plant = Plant(None, mode='orthosis', integration_rate_hz=max(1000.0, rate), publish_rate_hz=rate,
+    plant = Plant(None, mode=mode, integration_rate_hz=max(1000.0, rate), publish_rate_hz=rate,
                   initial_flexion_rad=float(ref.flexion_rad[0]), model=dyn)
     t0 = ref.t_start
     ctl = Controller(dyn, params, reference=ref, u0=float(plant.u[0]), t0=t0, compile=False)

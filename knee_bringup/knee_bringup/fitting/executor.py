@@ -82,10 +82,11 @@ def code_version(controller: str = 'feedforward') -> str:
 def evaluation_key(design: Design, ctx: EvalContext, version: str) -> str:
     """sha256 over the design's physical content, the subject, the inputs (file digests, sides,
     cycles, with or without the ground loads, and the exogenous signals themselves: what the
-    kinetics made of the force plates), the mode and the code version."""
+    kinetics made of the force plates), the mode, the patient's quadriceps strength and the code
+    version."""
     blob = json.dumps({
         'design': design.key_dict(), 'subject': ctx.subject.key_dict(), 'mode': ctx.mode,
-        'controller': ctx.controller,
+        'controller': ctx.controller, 'quadriceps_strength': ctx.quadriceps_strength,
         'healthy': [[n, list(map(list, p))] for n, p in ctx.healthy],
         'inputs': [[c.digest, c.side, [list(t) for t in c.cycles], c.stance,
                     hashlib.sha256(np.ascontiguousarray(c.reference.w).tobytes()).hexdigest()]

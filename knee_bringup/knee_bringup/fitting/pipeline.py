@@ -41,7 +41,7 @@ class StudyOutcome:
 def _study_identity(space: DesignSpace, ctx: EvalContext) -> dict[str, Any]:
     return {'study': space.study, 'design_space': space.digest(), 'subject': ctx.subject.key_dict(),
             'inputs': [[c.name, c.digest] for c in ctx.cases], 'mode': ctx.mode,
-            'controller': ctx.controller}
+            'controller': ctx.controller, 'quadriceps_strength': ctx.quadriceps_strength}
 
 
 def prepare_out_dir(out: Path, identity: dict[str, Any]) -> None:
@@ -57,7 +57,7 @@ def prepare_out_dir(out: Path, identity: dict[str, Any]) -> None:
                 raise ValueError(f'{marker}: unreadable study record; choose a new --out') from None
             if json.loads(json.dumps(identity)) != old:
                 raise FileExistsError(f'{out}: holds another study (different design file, subject, '
-                                      'inputs or mode); choose a new --out')
+                                      'inputs, mode or quadriceps strength); choose a new --out')
             return
         if any(out.iterdir()):
             raise FileExistsError(f'{out}: exists and is not empty; not overwritten (choose a new --out)')
