@@ -70,14 +70,17 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f'--samples must be >= 0, got {args.samples}')
     subject = load_subject(args.subject)
     space = load_design_space(args.designs)
-    if not 0.0 <= args.quadriceps_strength <= 1.0:
+    if not 0.0 <= args.quadriceps_strength <= 1.0:          # nan too
         raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
                          f'force), got {args.quadriceps_strength:g}')
-    assist = args.mode == 'full' and args.quadriceps_strength > 0.0
+    if args.quadriceps_strength > 0.0 and args.mode != 'full':
+        raise ValueError('--quadriceps-strength applies to --mode full (the kinematic evaluation '
+                         'has no muscles)')
     cases = load_gait_cases(args.input, subject, sides=args.side, max_cycles=args.max_cycles,
-                            stance=args.mode == 'full' and not args.no_stance, intent=assist)
+                            stance=args.mode == 'full' and not args.no_stance,
+                            intent=args.quadriceps_strength > 0.0)
     ctx = make_context(subject, cases, args.mode, args.controller,
-                       quadriceps_strength=args.quadriceps_strength if assist else 0.0)
+                       quadriceps_strength=args.quadriceps_strength)
     outcome = run_study(space, ctx, args.out, workers=args.workers, scheduler=args.scheduler,
                         samples=args.samples, max_evaluations=args.max_evaluations,
                         progress=not args.no_progress,

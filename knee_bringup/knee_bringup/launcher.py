@@ -680,9 +680,9 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         return status or 1
     try:
         bag = check_bag(plan.bag_dir)
-        print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         short = bag_shortfall(bag.topic_counts, end_line, is_lockstep(plan), bag.topic_types)
         if short:
+            # not the storage's 'complete' verdict first: the bag's file is whole, its content not
             print(f'[launch] error: {short}: the recorder missed them (fell behind, or matched '
                   f'late: see the log); no run files written (see {plan.out_dir / RUN_ERROR_FILE})',
                   flush=True)
@@ -691,6 +691,7 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
                 'topic late; see the log). No summary.json or timeseries.csv is written; the bag '
                 'is kept.\n', encoding='utf-8')
             return status or INCOMPLETE_BAG_EXIT
+        print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_drive,
                                                     model_knee_params, quadriceps_strength)
         knee_params = model_knee_params(plan.params, plan.model_subject, plan.side)

@@ -109,6 +109,10 @@ def test_fit_refuses_a_foreign_output_directory_and_bad_input(study, tmp_path):
     assert r5.returncode == 2 and len(r5.stderr.strip().splitlines()) == 1, r5.stderr
     assert '--quadriceps-strength must be within 0..1' in r5.stderr
     assert not (tmp_path / 'new3').exists()
+    args[args.index('1.5')] = '0.1'
+    r6 = subprocess.run(args + ['--mode', 'kinematic'], capture_output=True, text=True, timeout=120)
+    assert r6.returncode == 2 and len(r6.stderr.strip().splitlines()) == 1, r6.stderr
+    assert '--quadriceps-strength applies to --mode full' in r6.stderr
 
 
 def test_mpc_controller_evaluation_respects_the_drive_limits():

@@ -271,11 +271,12 @@ def test_a_weak_patient_and_the_orthosis_carry_stance_together(assisted) -> None
     """Issue 9 section 2: knee fit --quadriceps-strength.  An osl_class design (10 mm lead, 1:1
     belt) on the passive knee overheats under the ground loads (RMS torque 1.27 times the
     continuous rating, 9 deg RMSE: the drive alone carries the knee moment); with the patient's
-    own quadriceps at 0.1 of its healthy force (about 550 N, under walking's 0.8-0.9 kN peak)
-    the muscles and the orthosis carry it together within the motor's rating and the study's
-    4 deg (measured 0.59 and 2.3 deg).  The weaker the muscle, the more the drive works; from
-    about 0.15 up the quadriceps never reaches its limit in this walk, so 0.3 and 0.6 give the
-    same run."""
+    own quadriceps at 0.1 of its healthy force (about 550 N, under the 0.73-1.06 kN peaks of this
+    walk in the model's runs) the muscles and the orthosis carry it together within the motor's
+    rating, its top speed and the study's 4 deg (measured 0.59 and 2.3 deg).  The weaker the
+    muscle, the more the drive works; from about 0.2 up the quadriceps never reaches its limit in
+    this walk, so 0.3 and 0.6 give the same run.  From the second design on the assisted knee
+    the study runs it on the template (ParametricOrthosis), whose cycles are the design's own."""
     from knee_bringup.fitting.executor import evaluation_key
     d = Design('osl', {**default_values(), 'screw_lead_m': 0.010, 'belt_ratio': 1.0},
                load_motor_catalogue()['osl_class'])
@@ -284,6 +285,7 @@ def test_a_weak_patient_and_the_orthosis_carry_stance_together(assisted) -> None
     assert m[0.0]['motor_torque_rms_ratio'] > 1.1 and m[0.0]['knee_rmse_deg'] > 6.0, m[0.0]
     assert res[0.1]['feasible'], res[0.1]['reason']
     assert m[0.1]['motor_torque_rms_ratio'] < 0.75 and m[0.1]['knee_rmse_deg'] <= 3.0, m[0.1]
+    assert m[0.1]['motor_speed_peak_ratio'] < 1.0 and m[0.1]['motor_torque_peak_ratio'] < 1.0, m[0.1]
     assert m[0.05]['motor_torque_rms_ratio'] > m[0.1]['motor_torque_rms_ratio'] >= m[0.3]['motor_torque_rms_ratio']
     assert m[0.3]['motor_torque_rms_ratio'] == pytest.approx(m[0.6]['motor_torque_rms_ratio'], rel=1e-9)
     assert res[0.1]['knee_model'].startswith("knee_model knee with the patient's own muscles "
@@ -291,6 +293,23 @@ def test_a_weak_patient_and_the_orthosis_carry_stance_together(assisted) -> None
     assert 'passive knee' in res[0.0]['knee_model']
     # results of another strength are never taken from the store for this one
     assert len({evaluation_key(d, ctx, 'v') for ctx in assisted.values()}) == len(assisted)
+    # the assisted knee on the study's template: the design's own cycles, to 1e-9 of each range
+    from knee_bringup.fitting.evaluate import design_model
+    from knee_model.orthosis import DesignedOrthosis
+    case = assisted[0.1].cases[0]
+    _, knee, _ = subject_knee(assisted[0.1].subject, case.side, case.stance, 0.1)
+    assert subject_knee(assisted[0.1].subject, case.side, True, 0.1)[1] is knee
+    op = d.orthosis_params()
+    design_model(op, knee)
+    templated = design_model(op, knee)
+    assert isinstance(templated, DesignedOrthosis)
+    lo, hi = math.radians(-5.0), math.radians(90.0)
+    for sl in case.cycle_slices():
+        seg = simulate_cycle(templated, case, sl, lo, hi)
+        ref = simulate_cycle(OrthosisDynamics(None, op, knee=knee), case, sl, lo, hi)
+        assert seg is not None and ref is not None
+        for k, v in ref.items():
+            assert np.max(np.abs(seg[k] - v)) <= 1e-9 * max(np.ptp(v), 1e-9), k
 
 
 def test_assist_mode_needs_the_intended_angle_and_a_strength_within_0_to_1(contexts, assisted) -> None:
@@ -301,3 +320,9 @@ def test_assist_mode_needs_the_intended_angle_and_a_strength_within_0_to_1(conte
         make_context(contexts[True].subject, contexts[True].cases, 'full', quadriceps_strength=0.3)
     with pytest.raises(ValueError, match='--quadriceps-strength must be within 0..1'):
         make_context(contexts[True].subject, assisted[0.0].cases, 'full', quadriceps_strength=1.5)
+    with pytest.raises(ValueError, match='--quadriceps-strength applies to --mode full'):
+        make_context(contexts[True].subject, assisted[0.0].cases, 'kinematic', quadriceps_strength=0.1)
+    # one key for one strength, however it is spelt
+    from knee_bringup.fitting.evaluate import EvalContext
+    a = EvalContext(subject=contexts[True].subject, cases=assisted[0.0].cases, quadriceps_strength=1)
+    assert a.quadriceps_strength == 1.0 and isinstance(a.quadriceps_strength, float)

@@ -246,7 +246,8 @@ def test_bag_shortfall_counts_what_the_run_published() -> None:
         '0 of the 201 plant states on /knee/joint_states (the first and one answer per frame)')
 
 
-def test_a_bag_that_misses_published_messages_gets_no_run_files(tmp_path: Path) -> None:
+def test_a_bag_that_misses_published_messages_gets_no_run_files(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     """knee launch writes no summary of a bag the recorder did not keep up with: a one-line
     error, run_error.txt naming the counts, exit 4, the bag kept (a real bag file)."""
     import argparse
@@ -261,6 +262,9 @@ def test_a_bag_that_misses_published_messages_gets_no_run_files(tmp_path: Path) 
     _write_bag(plan.bag_dir, 'healthy')                   # 200 frames, 200 states
     end = END.replace('200 frames', '210 frames')
     assert _write_run_files(plan, 0, end_line=end) == INCOMPLETE_BAG_EXIT
+    # the one line is the error: no 'complete' verdict of the bag's storage before it
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith('[launch] error: the bag holds 200 of the 210'), out
     text = (plan.out_dir / RUN_ERROR_FILE).read_text(encoding='utf-8')
     assert 'holds 200 of the 210 frames' in text and '200 of the 211 plant states' in text
     assert 'the recorder missed them' in text

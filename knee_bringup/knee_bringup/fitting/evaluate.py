@@ -232,9 +232,17 @@ def case_knee_params(subject: Subject, side: str, stance: bool) -> KneeParams:
     return without_foot(kp) if stance else kp
 
 
-@functools.lru_cache(maxsize=8)
 def subject_knee(subject: Subject, side: str, stance: bool = False,
                  quadriceps_strength: float = 0.0) -> tuple[KneeLinkage, KneeTerms, str]:
+    """The subject's knee for one side (:func:`_subject_knee`), one object per subject, side,
+    stance and strength however the call spells its arguments (a study's designs and its
+    template share it)."""
+    return _subject_knee(subject, side, bool(stance), float(quadriceps_strength))
+
+
+@functools.lru_cache(maxsize=8)
+def _subject_knee(subject: Subject, side: str, stance: bool,
+                  quadriceps_strength: float) -> tuple[KneeLinkage, KneeTerms, str]:
     """The subject's knee linkage and knee for one side (``stance``: without its foot,
     :func:`case_knee_params`), built once per process (they do not depend on the orthosis
     design).  The knee is passive, or with ``quadriceps_strength`` > 0 the patient's own
@@ -340,6 +348,7 @@ class EvalContext:
         return out
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, 'quadriceps_strength', float(self.quadriceps_strength))
         if self.mode not in MODES:
             raise ValueError(f"evaluation mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.controller not in CONTROLLERS:
@@ -347,7 +356,10 @@ class EvalContext:
         if not 0.0 <= self.quadriceps_strength <= 1.0:
             raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
                              f'force), got {self.quadriceps_strength!r}')
-        if self.quadriceps_strength > 0.0 and self.mode == 'full':
+        if self.quadriceps_strength > 0.0 and self.mode != 'full':
+            raise ValueError('--quadriceps-strength applies to --mode full (the kinematic '
+                             'evaluation has no muscles)')
+        if self.quadriceps_strength > 0.0:
             lacking = [c.name for c in self.cases if not c.reference.carries_intent]
             if lacking:
                 raise ValueError(f"{lacking[0]}: assist mode needs the patient's intended angle "
@@ -585,7 +597,9 @@ def simulate_cycle_mpc(dyn: OrthosisDynamics, case: GaitCase, sl: slice, rom_min
     through its ``ThighInput``) on the one loop engine of ``knee simulate``
     (``knee_orthosis_ctrl.closed_loop.run_closed_loop``), with this design's model and
     range-of-motion limits; one step per frame, at ``t0 + k dt`` (``FloatClock``); ``mode``
-    ``assist`` where ``dyn``'s knee has the patient's own muscles.  None if the plant diverged."""
+    ``assist`` where ``dyn``'s knee has the patient's own muscles (the controller's and the
+    plant's mode as ``knee simulate --mode assist`` gives them; the muscles themselves are
+    ``dyn``'s, the same model object for both).  None if the plant diverged."""
     from knee_model.plant import Plant
     from knee_orthosis_ctrl.closed_loop import Controller, FloatClock, LoopStep, run_closed_loop
     from knee_orthosis_ctrl.params import load_controller_params

@@ -39,9 +39,13 @@ class StudyOutcome:
 
 
 def _study_identity(space: DesignSpace, ctx: EvalContext) -> dict[str, Any]:
-    return {'study': space.study, 'design_space': space.digest(), 'subject': ctx.subject.key_dict(),
-            'inputs': [[c.name, c.digest] for c in ctx.cases], 'mode': ctx.mode,
-            'controller': ctx.controller, 'quadriceps_strength': ctx.quadriceps_strength}
+    identity = {'study': space.study, 'design_space': space.digest(),
+                'subject': ctx.subject.key_dict(),
+                'inputs': [[c.name, c.digest] for c in ctx.cases], 'mode': ctx.mode,
+                'controller': ctx.controller}
+    if ctx.quadriceps_strength > 0.0:           # the passive knee's studies keep their identity
+        identity['quadriceps_strength'] = ctx.quadriceps_strength
+    return identity
 
 
 def prepare_out_dir(out: Path, identity: dict[str, Any]) -> None:
