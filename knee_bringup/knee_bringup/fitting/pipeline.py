@@ -39,10 +39,10 @@ class StudyOutcome:
 
 
 def _study_identity(space: DesignSpace, ctx: EvalContext) -> dict[str, Any]:
-    identity = {'study': space.study, 'design_space': space.digest(),
-                'subject': ctx.subject.key_dict(),
-                'inputs': [[c.name, c.digest] for c in ctx.cases], 'mode': ctx.mode,
-                'controller': ctx.controller}
+    identity: dict[str, Any] = {'study': space.study, 'design_space': space.digest(),
+                                'subject': ctx.subject.key_dict(),
+                                'inputs': [[c.name, c.digest] for c in ctx.cases],
+                                'mode': ctx.mode, 'controller': ctx.controller}
     if ctx.quadriceps_strength > 0.0:           # the passive knee's studies keep their identity
         identity['quadriceps_strength'] = ctx.quadriceps_strength
     return identity
