@@ -431,7 +431,7 @@ def main(args: list[str] | None = None) -> None:
             node.destroy_node()
         rclpy.try_shutdown()
     if bad:
-        print(f'controller_node: error: {bad}', file=sys.stderr)
+        print(f'controller_node: {bad}', file=sys.stderr)    # as the model and mocap nodes
         raise SystemExit(2)
 
 
