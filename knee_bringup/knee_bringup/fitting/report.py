@@ -147,7 +147,8 @@ def explain_winner(winner: dict[str, Any], ranked: Sequence[dict[str, Any]], spa
     if math.isfinite(acl):
         att = metric_value(winner, 'tibia_translation_change_mm')
         lines.append(
-            f"Compared with the same subject walking without the orthosis (healthy-mode run), the ACL "
+            f"Compared with the same subject walking without the orthosis (the healthy-mode run, "
+            f"the full-strength muscles), the ACL "
             f"carries {abs(acl):.0f} N {'more' if acl > 0 else 'less'} at its peak "
             f"({_m(winner, 'acl_tension_peak_n', '.0f')} N), the PCL "
             f"{abs(metric_value(winner, 'pcl_tension_change_n')):.0f} N "
