@@ -195,3 +195,23 @@ def test_a_killed_worker_loses_nothing_and_the_study_completes(subject, tmp_path
         a = {k: v for k, v in stored[r['key']].items() if k not in ('eval_time_s', 'name')}
         b = {k: v for k, v in r.items() if k not in ('eval_time_s', 'name')}
         assert a == b
+
+
+def test_a_pool_worker_takes_the_context_once_and_each_task_only_its_design(context, space) -> None:
+    """The process pool sends the study's context to each worker when it starts (its
+    initializer) and then only the designs: a worker that never got it says so, and one that
+    did evaluates a design exactly as evaluate_design does with the context itself (the pool
+    against a Dask cluster, bit for bit: above)."""
+    from knee_bringup.fitting import executor
+    from knee_bringup.fitting.evaluate import evaluate_design
+    design = sample_designs(space)[0]
+    saved = executor._WORKER_CTX
+    try:
+        executor._WORKER_CTX = None
+        with pytest.raises(RuntimeError, match='without its study context'):
+            executor._evaluate_in_worker(design)
+        executor._init_worker(context)
+        got = executor._evaluate_in_worker(design)
+    finally:
+        executor._WORKER_CTX = saved
+    assert _strip([got]) == _strip([evaluate_design(design, context)])

@@ -138,6 +138,25 @@ def _evaluate_task(design: Design, ctx: EvalContext) -> dict[str, Any]:
     return evaluate_design(design, ctx)
 
 
+#: the study's context in a process-pool worker, sent once when the worker starts
+#: (:func:`_init_worker`) instead of with every design: the cases' arrays are about 80 kB a
+#: pickle, which the parent's feeder thread wrote once per design
+_WORKER_CTX: EvalContext | None = None
+
+
+def _init_worker(ctx: EvalContext) -> None:
+    """A pool worker's initializer: keep the study's context."""
+    global _WORKER_CTX
+    _WORKER_CTX = ctx
+
+
+def _evaluate_in_worker(design: Design) -> dict[str, Any]:
+    """A pool worker's task: the design against the context it started with."""
+    if _WORKER_CTX is None:
+        raise RuntimeError('fitting worker started without its study context')
+    return evaluate_design(design, _WORKER_CTX)
+
+
 class Runner:
     """Evaluate designs through the store on a process pool or a Dask cluster (module doc)."""
 
@@ -225,7 +244,8 @@ class Runner:
     def _pool_get(self) -> ProcessPoolExecutor:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                             mp_context=multiprocessing.get_context('spawn'))
+                                             mp_context=multiprocessing.get_context('spawn'),
+                                             initializer=_init_worker, initargs=(self.ctx,))
         return self._pool
 
     def _run_pool(self, todo: dict[str, Design], results: dict[str, Any], bar: tqdm) -> None:
@@ -233,7 +253,7 @@ class Runner:
         pending = dict(todo)
         while pending:
             pool = self._pool_get()
-            futs: dict[Future, str] = {pool.submit(_evaluate_task, d, self.ctx): k
+            futs: dict[Future, str] = {pool.submit(_evaluate_in_worker, d): k
                                        for k, d in pending.items()}
             broken = False
             try:
