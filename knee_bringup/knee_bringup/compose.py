@@ -180,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # a member that cannot be made is named; an error out of a callback while they spin is
         # the composed process's (one executor runs every member's callbacks)
         who = making.node_name if making is not None else 'composed'
-        print(f'{who}: {" ".join(str(exc).split())}', file=sys.stderr)
+        print(f'{who}: error: {" ".join(str(exc).split())}', file=sys.stderr)
         _destroy(nodes)
         rclpy.try_shutdown()
         return BAD_NODE_EXIT

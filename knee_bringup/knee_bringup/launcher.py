@@ -682,14 +682,18 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
         bag = check_bag(plan.bag_dir)
         short = bag_shortfall(bag.topic_counts, end_line, is_lockstep(plan), bag.topic_types)
         if short:
-            # not the storage's 'complete' verdict first: the bag's file is whole, its content not
+            # the storage's verdict only where the storage is at fault too: a 'complete' line
+            # before this error would pass the bag off as whole
+            if not bag.complete:
+                print('[launch] ' + bag.describe().splitlines()[0], flush=True)
             print(f'[launch] error: {short}: the recorder missed them (fell behind, or matched '
                   f'late: see the log); no run files written (see {plan.out_dir / RUN_ERROR_FILE})',
                   flush=True)
+            storage = '' if bag.complete else f' The bag\'s storage: {"; ".join(bag.problems)}.'
             (plan.out_dir / RUN_ERROR_FILE).write_text(
                 f'incomplete: {short} (the recorder missed them: it fell behind, or matched a '
-                'topic late; see the log). No summary.json or timeseries.csv is written; the bag '
-                'is kept.\n', encoding='utf-8')
+                f'topic late; see the log).{storage} No summary.json or timeseries.csv is '
+                'written; the bag is kept.\n', encoding='utf-8')
             return status or INCOMPLETE_BAG_EXIT
         print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_drive,

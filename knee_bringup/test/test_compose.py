@@ -142,7 +142,7 @@ def test_a_member_with_a_bad_parameter_ends_the_process_naming_it() -> None:
     p._reader.join(timeout=5)
     assert code == compose.BAD_NODE_EXIT, '\n'.join(p.lines)
     errors = [line for line in p.lines if line.startswith('model_node:')]
-    assert errors == ["model_node: parameter 'mode': 'sideways' not one of healthy, orthosis, "
+    assert errors == ["model_node: error: parameter 'mode': 'sideways' not one of healthy, orthosis, "
                       'assist'], '\n'.join(p.lines)
     assert not any('Traceback' in line for line in p.lines)
 
@@ -156,7 +156,7 @@ def test_a_deferred_member_with_a_bad_parameter_is_named_when_it_is_made() -> No
     assert code == compose.BAD_NODE_EXIT, '\n'.join(p.lines)
     errors = [line for line in p.lines
               if line.startswith(('mocap_node:', 'model_node:', 'composed:'))]
-    assert len(errors) == 1 and errors[0].startswith('mocap_node:'), '\n'.join(p.lines)
+    assert len(errors) == 1 and errors[0].startswith('mocap_node: error: '), '\n'.join(p.lines)
     assert 'fast_rate_hz' in errors[0]
     assert not any('Traceback' in line for line in p.lines)
 

@@ -271,3 +271,12 @@ def test_a_bag_that_misses_published_messages_gets_no_run_files(tmp_path: Path,
     assert not (plan.out_dir / 'summary.json').exists()
     assert not (plan.out_dir / 'timeseries.csv').exists()
     assert check_bag(plan.bag_dir).complete and check_bag(plan.bag_dir).message_count > 0
+    # a bag short of messages whose storage is not whole either (the recorder killed: no
+    # metadata.yaml): the storage's verdict first, then the error; run_error.txt says both
+    (plan.bag_dir / 'metadata.yaml').unlink()
+    assert _write_run_files(plan, 0, end_line=end) == INCOMPLETE_BAG_EXIT
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 2 and 'INCOMPLETE: no metadata.yaml' in out[0], out
+    assert out[1].startswith('[launch] error: the bag holds 200 of the 210'), out
+    text = (plan.out_dir / RUN_ERROR_FILE).read_text(encoding='utf-8')
+    assert "The bag's storage: no metadata.yaml (the recorder did not close the bag)." in text

@@ -743,7 +743,7 @@ def main(args: list[str] | None = None) -> None:
             raise                              # publishing as SIGINT invalidated the context)
     except (ValueError, OSError, ParameterException) as exc:
         # bad file or parameter: one line naming it, exit status 2 (no traceback)
-        print(f'mocap_node: {" ".join(str(exc).split())}', file=sys.stderr)
+        print(f'mocap_node: error: {" ".join(str(exc).split())}', file=sys.stderr)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -377,7 +377,7 @@ def test_bad_file_or_parameter_is_a_one_line_error(tmp_path, param: str, needle:
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 2, out
     assert needle in out and 'Traceback' not in out
-    assert len([ln for ln in out.splitlines() if ln.startswith('mocap_node:')]) == 1
+    assert len([ln for ln in out.splitlines() if ln.startswith('mocap_node: error: ')]) == 1
 
 
 def test_still_calibration_of_an_accelerometer_log_zeroes_standing(tmp_path) -> None:

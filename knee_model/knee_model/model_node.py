@@ -505,7 +505,7 @@ def main(args: list[str] | None = None) -> None:
         if rclpy.ok():                         # a real failure, not the shutdown race
             raise
     except (ValueError, OSError, ParameterException) as exc:
-        print(f'model_node: {" ".join(str(exc).split())}', file=sys.stderr)
+        print(f'model_node: error: {" ".join(str(exc).split())}', file=sys.stderr)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

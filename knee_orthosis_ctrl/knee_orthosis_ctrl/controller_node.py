@@ -431,7 +431,7 @@ def main(args: list[str] | None = None) -> None:
             node.destroy_node()
         rclpy.try_shutdown()
     if bad:
-        print(f'controller_node: {bad}', file=sys.stderr)    # as the model and mocap nodes
+        print(f'controller_node: error: {bad}', file=sys.stderr)    # as every node says it
         raise SystemExit(2)
 
 

@@ -227,8 +227,8 @@ def test_bad_parameter_is_a_one_line_error(arg: str, field: str, tmp_path) -> No
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and field in lines[0]
-    # the node's name first, as the model and mocap nodes (and a composed process) say it
-    assert lines[0].startswith('controller_node: ') and 'error:' not in lines[0], lines[0]
+    # the node's name first, as every node (and a composed process) says it
+    assert lines[0].startswith('controller_node: error: '), lines[0]
 
 
 @pytest.fixture(scope='module')

@@ -324,7 +324,7 @@ def instantaneous_centres(knee: KneeLinkage, flexion_rad: np.ndarray) -> np.ndar
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class EvalContext:
-    """Everything an evaluation needs besides the design (sent once per task to the workers)."""
+    """Everything an evaluation needs besides the design (sent once to each worker)."""
 
     subject: Subject
     cases: tuple[GaitCase, ...]

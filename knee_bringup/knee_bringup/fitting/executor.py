@@ -134,7 +134,8 @@ class ResultStore:
 
 
 def _evaluate_task(design: Design, ctx: EvalContext) -> dict[str, Any]:
-    """What a worker runs (top level, picklable)."""
+    """What a Dask worker, or the study process for a single design, runs (top level,
+    picklable); the process pool's workers run :func:`_evaluate_in_worker`."""
     return evaluate_design(design, ctx)
 
 
