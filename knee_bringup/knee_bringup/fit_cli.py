@@ -17,7 +17,8 @@ import argparse
 import os
 
 from knee_bringup.fitting.design import load_design_space
-from knee_bringup.fitting.evaluate import CONTROLLERS, MODES, load_gait_cases, make_context
+from knee_bringup.fitting.evaluate import (CONTROLLERS, MODES, check_quadriceps_strength,
+                                           load_gait_cases, make_context)
 from knee_bringup.fitting.pipeline import run_study
 from knee_bringup.fitting.subject import load_subject
 
@@ -70,17 +71,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f'--samples must be >= 0, got {args.samples}')
     subject = load_subject(args.subject)
     space = load_design_space(args.designs)
-    if not 0.0 <= args.quadriceps_strength <= 1.0:          # nan too
-        raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
-                         f'force), got {args.quadriceps_strength:g}')
-    if args.quadriceps_strength > 0.0 and args.mode != 'full':
-        raise ValueError('--quadriceps-strength applies to --mode full (the kinematic evaluation '
-                         'has no muscles)')
+    strength = check_quadriceps_strength(args.quadriceps_strength, args.mode)   # before the inputs
     cases = load_gait_cases(args.input, subject, sides=args.side, max_cycles=args.max_cycles,
                             stance=args.mode == 'full' and not args.no_stance,
-                            intent=args.quadriceps_strength > 0.0)
-    ctx = make_context(subject, cases, args.mode, args.controller,
-                       quadriceps_strength=args.quadriceps_strength)
+                            intent=strength > 0.0)
+    ctx = make_context(subject, cases, args.mode, args.controller, quadriceps_strength=strength)
     outcome = run_study(space, ctx, args.out, workers=args.workers, scheduler=args.scheduler,
                         samples=args.samples, max_evaluations=args.max_evaluations,
                         progress=not args.no_progress,

@@ -681,11 +681,11 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
     try:
         bag = check_bag(plan.bag_dir)
         short = bag_shortfall(bag.topic_counts, end_line, is_lockstep(plan), bag.topic_types)
+        # the storage's verdict, but no 'complete' before the shortfall's error: that would pass
+        # the bag off as whole
+        if not (short and bag.complete):
+            print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         if short:
-            # the storage's verdict only where the storage is at fault too: a 'complete' line
-            # before this error would pass the bag off as whole
-            if not bag.complete:
-                print('[launch] ' + bag.describe().splitlines()[0], flush=True)
             print(f'[launch] error: {short}: the recorder missed them (fell behind, or matched '
                   f'late: see the log); no run files written (see {plan.out_dir / RUN_ERROR_FILE})',
                   flush=True)
@@ -695,7 +695,6 @@ def _write_run_files(plan: LaunchPlan, status: int, network: RunNetwork | None =
                 f'topic late; see the log).{storage} No summary.json or timeseries.csv is '
                 'written; the bag is kept.\n', encoding='utf-8')
             return status or INCOMPLETE_BAG_EXIT
-        print('[launch] ' + bag.describe().splitlines()[0], flush=True)
         from knee_orthosis_ctrl.closed_loop import (inverse_dynamics_knee_moment, model_drive,
                                                     model_knee_params, quadriceps_strength)
         knee_params = model_knee_params(plan.params, plan.model_subject, plan.side)

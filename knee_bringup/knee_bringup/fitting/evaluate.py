@@ -322,6 +322,20 @@ def instantaneous_centres(knee: KneeLinkage, flexion_rad: np.ndarray) -> np.ndar
 
 
 # ---------------------------------------------------------------------------------------------
+def check_quadriceps_strength(strength: float, mode: str) -> float:
+    """The patient's quadriceps strength of a study in ``mode`` as a float, or a ValueError:
+    within 0..1 (NaN is not), above 0 only in full mode (the kinematic evaluation has no
+    muscles).  :class:`EvalContext` checks it, and ``knee fit`` before reading its inputs."""
+    value = float(strength)
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
+                         f'force), got {value:g}')
+    if value > 0.0 and mode != 'full':
+        raise ValueError('--quadriceps-strength applies to --mode full (the kinematic '
+                         'evaluation has no muscles)')
+    return value
+
+
 @dataclass(frozen=True)
 class EvalContext:
     """Everything an evaluation needs besides the design (sent once to each worker)."""
@@ -348,17 +362,12 @@ class EvalContext:
         return out
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, 'quadriceps_strength', float(self.quadriceps_strength))
         if self.mode not in MODES:
             raise ValueError(f"evaluation mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"--controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
-        if not 0.0 <= self.quadriceps_strength <= 1.0:
-            raise ValueError(f'--quadriceps-strength must be within 0..1 (a fraction of the healthy '
-                             f'force), got {self.quadriceps_strength!r}')
-        if self.quadriceps_strength > 0.0 and self.mode != 'full':
-            raise ValueError('--quadriceps-strength applies to --mode full (the kinematic '
-                             'evaluation has no muscles)')
+        object.__setattr__(self, 'quadriceps_strength',
+                           check_quadriceps_strength(self.quadriceps_strength, self.mode))
         if self.quadriceps_strength > 0.0:
             lacking = [c.name for c in self.cases if not c.reference.carries_intent]
             if lacking:
